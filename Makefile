@@ -1,0 +1,43 @@
+# rsp_rllib: every target installs what it needs first (idempotent).
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+# torch first and pinned: the CPU wheel on this kind of machine. An unpinned torch
+# pulls a multi-GB CUDA build.
+TORCH ?= torch==2.13.0
+BENCH_OUT ?= results/bench
+
+.PHONY: install test test-slow lint format demo bench clean
+
+$(STAMP): setup.cfg pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q -U pip setuptools wheel
+	$(BIN)/pip install -q "$(TORCH)"
+	$(BIN)/pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/pytest -q
+
+test-slow: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/pytest -q -m slow
+
+lint: $(STAMP)
+	$(BIN)/ruff check rsp_rllib tests tuned_examples benchmarks
+	$(BIN)/ruff format --check rsp_rllib tests tuned_examples benchmarks
+
+format: $(STAMP)
+	$(BIN)/ruff format rsp_rllib tests tuned_examples benchmarks
+	$(BIN)/ruff check --fix rsp_rllib tests tuned_examples benchmarks
+
+demo: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.demo --out demo_out
+
+bench: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python -m benchmarks.bench --out $(BENCH_OUT)
+
+clean:
+	rm -rf $(VENV) demo_out .pytest_cache .ruff_cache *.egg-info

@@ -1,0 +1,1 @@
+"""Algorithms: MAPPO (+ RSP) on RLlib's PPO."""

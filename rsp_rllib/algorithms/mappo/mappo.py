@@ -1,0 +1,282 @@
+"""MAPPOConfig / MAPPO: RLlib's PPO with one shared policy module for all agents.
+
+MAPPO (Yu et al., 2022) = PPO with a shared actor, a centralized critic on the global
+state, GAE and action masking. Here the actor and the critic live in one RLModule
+mapped to every agent (``rsp_rllib.rl_modules``); the critic reads
+``obs["state"]`` from ``rsp_rllib.envs.RSPMultiAgentEnv``. ``.rsp(...)`` swaps the
+actor for RSP's revised shared policy and adds beta * L_pre to the loss.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from ray.rllib.algorithms.algorithm_config import NotProvided
+from ray.rllib.algorithms.ppo import PPO, PPOConfig
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.utils.annotations import override
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.rsp_options import RSPOptions
+from rsp_rllib.callbacks import RSPMetricsCallback
+from rsp_rllib.algorithms.wiring import (
+    EnvToModuleFactory,
+    LearnerFactory,
+    resolve_agent_ids,
+)
+from rsp_rllib.rl_modules import (
+    IndividualPolicyModule,
+    RSPPolicyModule,
+    SharedPolicyModule,
+)
+
+#: Policy-sharing modes (BenchMARL-style: sharing is a flag, not a copied file).
+SHARING_MODES = ("shared", "none", "rsp")
+
+
+def map_to_shared(agent_id: Any, episode: Any = None, **kwargs: Any) -> str:
+    """policy_mapping_fn: every agent uses the one shared module."""
+    return C.SHARED_MODULE_ID
+
+
+class MAPPOConfig(PPOConfig):
+    """PPOConfig for cooperative multi-agent tasks with one shared policy module.
+
+    Defaults follow MAPPO's small-task settings (Yu et al. 2022) rather than
+    RLlib's single-agent PPO defaults: lr 5e-4, gamma 0.99, GAE lambda 0.95, clip
+    0.2, 5 epochs, 2 minibatches, entropy 0.01, no KL term, grad clip 10, 64x64 tanh
+    networks, a centralized critic on the global state, 8 vectorized envs per runner.
+
+    Example:
+        >>> config = (
+        ...     MAPPOConfig()
+        ...     .task("builtin/distinct_roles")
+        ...     .sharing("shared", agent_id_onehot=True)
+        ...     .rsp(beta=0.01)
+        ... )
+        >>> algo = config.build_algo()
+    """
+
+    def __init__(self, algo_class: type | None = None) -> None:
+        super().__init__(algo_class=algo_class or MAPPO)
+        self.lr = 5e-4
+        self.gamma = 0.99
+        self.lambda_ = 0.95
+        self.clip_param = 0.2
+        self.num_epochs = 5
+        self.train_batch_size_per_learner = 2000
+        self.minibatch_size = 1000
+        self.entropy_coeff = 0.01
+        self.use_kl_loss = False
+        self.vf_clip_param = float("inf")
+        self.grad_clip = 10.0
+        self.num_env_runners = 0
+        self.num_envs_per_env_runner = 8
+        self.rollout_fragment_length = 25
+        self.multi_agent(policies={C.SHARED_MODULE_ID}, policy_mapping_fn=map_to_shared)
+        self.callbacks(RSPMetricsCallback)
+        # MARL settings (set through the builder methods below).
+        self.sharing_mode = "shared"
+        self.agent_id_onehot = True
+        self.centralized_critic = True
+        self.hidden = [64, 64]
+        self.agent_ids: list[Any] | None = None
+        self.task_name: str | None = None
+
+    # -- builder methods --------------------------------------------------------
+    def task(
+        self,
+        name: str,
+        env_config: dict[str, Any] | None = None,
+    ) -> MAPPOConfig:
+        """Train on a registered task ("family/task") or a "pkg.module:factory" path."""
+        from rsp_rllib.envs import RSPMultiAgentEnv, resolve_env
+
+        resolve_env(name)  # Raises a clear error for an unknown task now.
+        self.task_name = name
+        self._task_env_config = dict(env_config or {})
+        self.environment(env=RSPMultiAgentEnv, env_config=self._wrapper_config())
+        return self
+
+    def _wrapper_config(self) -> dict[str, Any]:
+        return {
+            "env": self.task_name,
+            "env_config": getattr(self, "_task_env_config", {}),
+            "with_state": self.centralized_critic,
+        }
+
+    def sharing(
+        self,
+        mode: str = NotProvided,
+        *,
+        agent_id_onehot: bool = NotProvided,
+        centralized_critic: bool = NotProvided,
+        hidden: list[int] = NotProvided,
+        agent_ids: list[Any] = NotProvided,
+    ) -> MAPPOConfig:
+        """How the policy is shared.
+
+        Args:
+            mode: "shared" (one network), "none" (one network per agent) or "rsp"
+                (RSP's revised shared policy; prefer ``.rsp(...)``).
+            agent_id_onehot: Feed the agent-ID one-hot to the shared network.
+            centralized_critic: Critic on the env's global state (MAPPO) instead of
+                the agent's own observation (IPPO-style).
+            hidden: Hidden widths of actor and critic.
+            agent_ids: Ordered agent ids; default: the env's ``possible_agents``.
+        """
+        if mode is not NotProvided:
+            if mode not in SHARING_MODES:
+                raise ValueError(
+                    f"sharing mode must be one of {SHARING_MODES}, got {mode!r}"
+                )
+            self.sharing_mode = mode
+            if mode != "rsp":
+                self.learner_config_dict.pop(C.RSP_LEARNER_CONFIG_KEY, None)
+        if agent_id_onehot is not NotProvided:
+            self.agent_id_onehot = bool(agent_id_onehot)
+        if centralized_critic is not NotProvided:
+            self.centralized_critic = bool(centralized_critic)
+            if self.task_name is not None:
+                self.env_config = self._wrapper_config()
+        if hidden is not NotProvided:
+            if not hidden or any(int(w) < 1 for w in hidden):
+                raise ValueError(f"hidden must be positive widths, got {hidden!r}")
+            self.hidden = [int(w) for w in hidden]
+        if agent_ids is not NotProvided:
+            self.agent_ids = list(agent_ids)
+        return self
+
+    def rsp(
+        self,
+        *,
+        enabled: bool = True,
+        beta: float = NotProvided,
+        gate: str = NotProvided,
+        tau: float | None = NotProvided,
+        gamma: float = NotProvided,
+        share_trunk: bool = NotProvided,
+        shared_agent_id: bool = NotProvided,
+        tau_window: int = NotProvided,
+        gate_hidden: list[int] = NotProvided,
+    ) -> MAPPOConfig:
+        """Revise the shared policy with RSP (see ``RSPOptions`` for each option)."""
+        if not enabled:
+            return self.sharing("shared")
+        given = {
+            k: v
+            for k, v in dict(
+                beta=beta, gate=gate, tau=tau, gamma=gamma, share_trunk=share_trunk,
+                shared_agent_id=shared_agent_id, tau_window=tau_window,
+                gate_hidden=gate_hidden,
+            ).items()
+            if v is not NotProvided
+        }
+        current = self.rsp_options or RSPOptions()
+        options = current.replace(**given)
+        self.sharing_mode = "rsp"
+        self.learner_config_dict[C.RSP_LEARNER_CONFIG_KEY] = options.to_dict()
+        return self
+
+    @property
+    def rsp_options(self) -> RSPOptions | None:
+        """The RSP options in force (None unless sharing mode is "rsp")."""
+        return RSPOptions.from_algorithm_config(self)
+
+    # -- validation -------------------------------------------------------------
+    @override(PPOConfig)
+    def validate(self) -> None:
+        super().validate()
+        if self.sharing_mode not in SHARING_MODES:
+            raise ValueError(
+                f"sharing mode must be one of {SHARING_MODES}, got {self.sharing_mode!r}"
+            )
+        if self.sharing_mode == "rsp" and self.rsp_options is None:
+            raise ValueError("sharing mode 'rsp' needs options: call .rsp(...)")
+        if set(self.policies) != {C.SHARED_MODULE_ID}:
+            raise ValueError(
+                f"MAPPOConfig maps all agents to one module {C.SHARED_MODULE_ID!r}; "
+                f"got policies {sorted(self.policies)}"
+            )
+        ids = self.get_agent_ids()
+        if self.env is not None and self.agent_ids is not None:
+            env_ids = resolve_agent_ids(self)
+            if list(env_ids) != list(ids):
+                raise ValueError(
+                    f"agent_ids {ids} (n_agents={len(ids)}) do not match the env's "
+                    f"possible_agents {env_ids} (n_agents={len(env_ids)})"
+                )
+
+    def get_agent_ids(self) -> list[Any]:
+        """Ordered agent ids: given ones, else the env's ``possible_agents``."""
+        if self.agent_ids is None:
+            if self.env is None:
+                raise ValueError("no env set: call .task(name) or .environment(env)")
+            self.agent_ids = resolve_agent_ids(self)
+        return list(self.agent_ids)
+
+    # -- what the algorithm is built from --------------------------------------
+    def module_class_and_config(self) -> tuple[type, dict[str, Any]]:
+        """The RLModule class and model_config for the current sharing mode."""
+        model_config: dict[str, Any] = {
+            "n_agents": len(self.get_agent_ids()),
+            "hidden": list(self.hidden),
+            "critic_input": "state" if self.centralized_critic else "obs",
+            "agent_id_onehot": self.agent_id_onehot,
+        }
+        if self.sharing_mode == "shared":
+            return SharedPolicyModule, model_config
+        if self.sharing_mode == "none":
+            model_config["agent_id_onehot"] = False
+            return IndividualPolicyModule, model_config
+        return RSPPolicyModule, {**model_config, **self.rsp_options.model_config()}
+
+    @override(PPOConfig)
+    def get_default_rl_module_spec(self) -> RLModuleSpec:
+        module_class, model_config = self.module_class_and_config()
+        return RLModuleSpec(module_class=module_class, model_config=model_config)
+
+    @override(PPOConfig)
+    def get_default_learner_class(self) -> type:
+        from rsp_rllib.algorithms.mappo.mappo_learner import RSPPPOTorchLearner
+
+        return RSPPPOTorchLearner
+
+    @override(PPOConfig)
+    def build_env_to_module_connector(self, env=None, spaces=None, device=None):
+        user = self._env_to_module_connector
+        try:
+            self._env_to_module_connector = EnvToModuleFactory(self.get_agent_ids(), user)
+            return super().build_env_to_module_connector(env, spaces, device)
+        finally:
+            self._env_to_module_connector = user
+
+    @override(PPOConfig)
+    def build_learner_connector(
+        self, input_observation_space, input_action_space, device=None
+    ):
+        user = self._learner_connector
+        rsp = self.rsp_options if self.sharing_mode == "rsp" else None
+        try:
+            self._learner_connector = LearnerFactory(self.get_agent_ids(), rsp, user)
+            return super().build_learner_connector(
+                input_observation_space, input_action_space, device
+            )
+        finally:
+            self._learner_connector = user
+
+
+class MAPPO(PPO):
+    """PPO whose default config is ``MAPPOConfig``."""
+
+    @classmethod
+    @override(PPO)
+    def get_default_config(cls) -> MAPPOConfig:
+        return MAPPOConfig()
+
+    @override(PPO)
+    def setup(self, config: Any) -> None:
+        # Small MARL networks: extra intra-op threads only add overhead (measured).
+        torch.set_num_threads(1)
+        super().setup(config)

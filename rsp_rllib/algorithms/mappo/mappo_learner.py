@@ -1,0 +1,96 @@
+"""PPO's torch learner plus RSP's preference loss beta * L_pre (Eq. 12)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
+from ray.rllib.core.columns import Columns
+from ray.rllib.utils.annotations import override
+from ray.rllib.utils.typing import ModuleID, TensorType
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.rsp_options import RSPOptions
+
+
+def preference_loss(
+    gate: torch.Tensor, target: torch.Tensor, n_agents: int, mask: torch.Tensor | None
+) -> torch.Tensor:
+    """L_pre = sum over agents of |g_a^t - T^t|, averaged over timesteps.
+
+    With one row per (agent, timestep), that is ``n_agents`` times the (masked) mean
+    of ``|g - T|`` over rows. No gradient flows through ``target``.
+
+    Args:
+        gate: g ``[B]``.
+        target: T ``[B]``.
+        n_agents: n.
+        mask: optional bool ``[B]`` of valid rows.
+    """
+    err = (gate - target.detach()).abs()
+    if mask is None:
+        return n_agents * err.mean()
+    return n_agents * err[mask].sum() / mask.sum().clamp(min=1)
+
+
+class RSPPPOTorchLearner(PPOTorchLearner):
+    """PPOTorchLearner whose loss adds ``beta * L_pre`` for modules with a gate.
+
+    Works for any module that returns ``rsp_gate`` from its train forward pass and
+    whose train batch carries ``rsp_pref_target`` (``PreferenceTargetConnector``).
+    Modules without a gate (baselines, the gate-free ablation) train as plain PPO.
+    RSP options come from ``config.learner_config_dict["rsp"]``.
+    """
+
+    @override(PPOTorchLearner)
+    def compute_loss_for_module(
+        self,
+        *,
+        module_id: ModuleID,
+        config: Any,
+        batch: dict[str, Any],
+        fwd_out: dict[str, TensorType],
+    ) -> TensorType:
+        loss = super().compute_loss_for_module(
+            module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
+        )
+        if C.GATE not in fwd_out:
+            return loss
+        options = RSPOptions.from_algorithm_config(config)
+        if options is None:
+            raise ValueError(
+                f"module {module_id!r} has an RSP gate but the config has no RSP "
+                f"options under learner_config_dict[{C.RSP_LEARNER_CONFIG_KEY!r}]; "
+                "build the config with MAPPOConfig().rsp(...) or rsp_rllib.enable_rsp"
+            )
+        if C.PREF_TARGET not in batch:
+            raise KeyError(
+                f"train batch of module {module_id!r} lacks {C.PREF_TARGET!r}: add "
+                "rsp_rllib.connectors.PreferenceTargetConnector to the learner pipeline"
+            )
+        module = self.module[module_id].unwrapped()
+        mask = batch.get(Columns.LOSS_MASK)
+        gate = fwd_out[C.GATE]
+        l_pre = preference_loss(gate, batch[C.PREF_TARGET], module.n_agents, mask)
+        self._log_rsp(module_id, module.n_agents, batch, gate, l_pre, mask)
+        return loss + options.beta * l_pre
+
+    def _log_rsp(self, module_id, n_agents, batch, gate, l_pre, mask) -> None:
+        with torch.no_grad():
+            w = torch.ones_like(gate) if mask is None else mask.to(gate.dtype)
+            idx = batch[C.AGENT_INDEX].long()
+            sums = torch.zeros(n_agents, device=gate.device).index_add_(0, idx, gate * w)
+            counts = torch.zeros(n_agents, device=gate.device).index_add_(0, idx, w)
+            per_agent = sums / counts.clamp(min=1)
+            total = w.sum().clamp(min=1)
+            stats = {
+                C.PREF_LOSS: l_pre.detach(),
+                C.GATE_MEAN: (gate * w).sum() / total,
+                C.PREF_TARGET_MEAN: (batch[C.PREF_TARGET] * w).sum() / total,
+                C.PREF_TAU_MEAN: (batch[C.PREF_TAU] * w).sum() / total,
+                C.OBS_SIM_MEAN: (batch[C.OBS_SIMILARITY] * w).sum() / total,
+            }
+            for i in range(n_agents):
+                stats[C.GATE_MEAN_AGENT.format(i)] = per_agent[i]
+        self.metrics.log_dict(stats, key=module_id, window=1)

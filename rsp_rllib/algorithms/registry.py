@@ -1,0 +1,82 @@
+"""Named algorithm variants: base methods, RSP, and the paper's ablations."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+from rsp_rllib.algorithms.mappo import MAPPOConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class AlgoVariant:
+    """A named way to build a config.
+
+    Attributes:
+        name: CLI name, e.g. "mappo-rsp".
+        base: Base method ("mappo").
+        variant: "shared+id", "shared", "no-sharing", "rsp", "rsp-no-pref",
+            "rsp-no-gate".
+        description: One line for ``rsp-rllib list-algos``.
+        build: ``build(beta) -> AlgorithmConfig`` (beta None = the default).
+        uses_beta: Whether ``--beta`` applies.
+    """
+
+    name: str
+    base: str
+    variant: str
+    description: str
+    build: Callable[[float | None], MAPPOConfig]
+    uses_beta: bool = False
+
+
+def _rsp_kwargs(beta: float | None) -> dict:
+    return {} if beta is None else {"beta": beta}
+
+
+ALGORITHMS: dict[str, AlgoVariant] = {
+    v.name: v
+    for v in [
+        AlgoVariant(
+            "mappo", "mappo", "shared+id",
+            "MAPPO: shared actor + agent-ID one-hot, centralized critic (baseline)",
+            lambda beta: MAPPOConfig().sharing("shared", agent_id_onehot=True),
+        ),
+        AlgoVariant(
+            "mappo-noid", "mappo", "shared",
+            "MAPPO with a plain shared actor, no agent ID",
+            lambda beta: MAPPOConfig().sharing("shared", agent_id_onehot=False),
+        ),
+        AlgoVariant(
+            "mappo-noshare", "mappo", "no-sharing",
+            "MAPPO with one actor network per agent (no parameter sharing)",
+            lambda beta: MAPPOConfig().sharing("none"),
+        ),
+        AlgoVariant(
+            "mappo-rsp", "mappo", "rsp",
+            "MAPPO-RSP: revised shared policy + preference loss",
+            lambda beta: MAPPOConfig().rsp(**_rsp_kwargs(beta)),
+            uses_beta=True,
+        ),
+        AlgoVariant(
+            "mappo-rsp-nopref", "mappo", "rsp-no-pref",
+            "ablation: MAPPO-RSP without the preference loss (beta = 0)",
+            lambda beta: MAPPOConfig().rsp(beta=0.0),
+        ),
+        AlgoVariant(
+            "mappo-rsp-nogate", "mappo", "rsp-no-gate",
+            "ablation: MAPPO-RSP without the weight network (shared + individual)",
+            lambda beta: MAPPOConfig().rsp(gate="none"),
+        ),
+    ]
+}
+
+
+def get_algorithm(name: str) -> AlgoVariant:
+    """The named variant; ValueError listing the known names otherwise."""
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown algorithm {name!r}; expected one of {sorted(ALGORITHMS)}"
+        ) from None

@@ -1,0 +1,98 @@
+"""RSP's options: the one source of their defaults, shared by every base algorithm."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from rsp_rllib import constants as C
+
+GATES = ("learned", "none")
+
+
+@dataclasses.dataclass(frozen=True)
+class RSPOptions:
+    """Options of the revised shared policy.
+
+    Attributes:
+        beta: Weight of the preference loss L_pre (Eq. 12); 0 disables it (the
+            "no preference loss" ablation). [decision] default 0.01: the paper gives
+            no value; this keeps beta * L_pre (<= n_agents) of the order of PPO's
+            policy loss.
+        gate: "learned" (weight network g, Eq. 8) or "none" (the Eq. 7 sum, the
+            "no weight network" ablation).
+        tau: Threshold of the target T = smooth_step(tau - os); None = the running
+            median of os ([decision], no per-task tuning).
+        gamma: Width of the smooth-step, > 0 ([decision] default 1.0).
+        tau_window: Timesteps covered by the running median.
+        share_trunk: Put the individual heads on the shared policy's trunk instead
+            of a separate individual trunk ([decision] default False).
+        shared_agent_id: Feed the agent-ID one-hot to the shared network, as the base
+            method (MAPPO / pymarl2's QMIX) does.
+        gate_hidden: Hidden widths of the weight network.
+    """
+
+    beta: float = 0.01
+    gate: str = "learned"
+    tau: float | None = None
+    gamma: float = 1.0
+    tau_window: int = 10_000
+    share_trunk: bool = False
+    shared_agent_id: bool = True
+    gate_hidden: tuple[int, ...] = (32,)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.beta, (int, float)) or not math.isfinite(self.beta):
+            raise ValueError(f"RSP beta must be a finite number, got {self.beta!r}")
+        if self.beta < 0:
+            raise ValueError(f"RSP beta must be >= 0, got {self.beta!r}")
+        if self.gate not in GATES:
+            raise ValueError(f"RSP gate must be one of {GATES}, got {self.gate!r}")
+        if self.tau is not None and not (
+            isinstance(self.tau, (int, float)) and math.isfinite(self.tau)
+        ):
+            raise ValueError(f"RSP tau must be a finite number or None, got {self.tau!r}")
+        if not (isinstance(self.gamma, (int, float)) and self.gamma > 0):
+            raise ValueError(f"RSP gamma (smooth-step width) must be > 0, got {self.gamma!r}")
+        if not (isinstance(self.tau_window, int) and self.tau_window >= 1):
+            raise ValueError(f"RSP tau_window must be an int >= 1, got {self.tau_window!r}")
+        if not self.gate_hidden or any(int(w) < 1 for w in self.gate_hidden):
+            raise ValueError(f"RSP gate_hidden must be positive widths, got {self.gate_hidden!r}")
+        object.__setattr__(self, "gate_hidden", tuple(int(w) for w in self.gate_hidden))
+
+    def replace(self, **changes: Any) -> RSPOptions:
+        """A copy with ``changes`` applied (validated)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise TypeError(
+                f"unknown RSP option(s) {sorted(unknown)}; expected "
+                f"{[f.name for f in dataclasses.fields(self)]}"
+            )
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["gate_hidden"] = list(self.gate_hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RSPOptions:
+        return cls(**d)
+
+    def model_config(self) -> dict[str, Any]:
+        """The RSPPolicyModule model_config entries these options set."""
+        return {
+            "gate": self.gate,
+            "gate_hidden": list(self.gate_hidden),
+            "share_trunk": self.share_trunk,
+            "agent_id_onehot": self.shared_agent_id,
+        }
+
+    @classmethod
+    def from_algorithm_config(cls, config: Any) -> RSPOptions | None:
+        """The options stored in ``config.learner_config_dict`` (None if absent)."""
+        d = (getattr(config, "learner_config_dict", None) or {}).get(
+            C.RSP_LEARNER_CONFIG_KEY
+        )
+        return None if d is None else cls.from_dict(d)

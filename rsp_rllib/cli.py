@@ -1,0 +1,133 @@
+"""``rsp-rllib``: train | list-tasks | list-algos."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import sys
+from typing import Any
+
+
+def parse_env_config(pairs: list[str]) -> dict[str, Any]:
+    """``["n_agents=4", "noise=0.1"]`` -> ``{"n_agents": 4, "noise": 0.1}``.
+
+    Values are read as Python literals where they parse (numbers, bools, lists),
+    else kept as strings.
+    """
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise argparse.ArgumentTypeError(
+                f"--env-config expects key=value, got {pair!r}"
+            )
+        try:
+            out[key] = ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            out[key] = raw
+    return out
+
+
+def _nonneg_float(s: str) -> float:
+    v = float(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"--beta must be >= 0, got {s}")
+    return v
+
+
+def _pos_int(s: str) -> int:
+    v = int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {s}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rsp-rllib",
+        description="RSP (Revising Shared Policy) for cooperative MARL on Ray RLlib",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train one algorithm on one task")
+    t.add_argument("--algo", required=True, help="see `rsp-rllib list-algos`")
+    t.add_argument(
+        "--env", required=True,
+        help="registered task (see `rsp-rllib list-tasks`) or a PettingZoo "
+        "ParallelEnv factory as package.module:factory",
+    )
+    t.add_argument("--steps", type=_pos_int, default=50_000, help="env steps")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", default=None, help="output dir (progress.parquet, "
+                   "summary.json)")
+    t.add_argument("--beta", type=_nonneg_float, default=None,
+                   help="RSP preference-loss weight (RSP variants only)")
+    t.add_argument("--env-config", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="keyword arguments for the task's factory")
+    t.add_argument("--num-env-runners", type=int, default=0)
+    t.add_argument("--num-envs-per-env-runner", type=_pos_int, default=None)
+    t.add_argument("--quiet", action="store_true", help="no per-iteration lines")
+
+    sub.add_parser("list-tasks", help="registered tasks")
+    sub.add_parser("list-algos", help="algorithm names and what they are")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "list-tasks":
+        from rsp_rllib.envs import list_tasks
+
+        rows = [
+            (s.name, str(s.n_agents), "yes" if s.has_state else "no",
+             "yes" if s.has_win else "no", s.extra or "-", s.description)
+            for s in list_tasks()
+        ]
+        header = ("task", "agents", "state", "win", "extra", "description")
+        widths = [max(len(r[i]) for r in [header, *rows]) for i in range(5)]
+        for r in [header, *rows]:
+            print("  ".join(c.ljust(w) for c, w in zip(r[:5], widths)) + "  " + r[5])
+        return 0
+    if args.command == "list-algos":
+        from rsp_rllib.algorithms.registry import ALGORITHMS
+
+        width = max(map(len, ALGORITHMS))
+        for name, v in ALGORITHMS.items():
+            print(f"{name.ljust(width)}  {v.description}")
+        return 0
+
+    from rsp_rllib.algorithms.registry import get_algorithm
+    from rsp_rllib.envs import resolve_env
+
+    try:  # Fail on bad names before Ray starts.
+        get_algorithm(args.algo)
+        resolve_env(args.env)
+        env_config = parse_env_config(args.env_config)
+    except (ValueError, argparse.ArgumentTypeError) as e:
+        print(f"rsp-rllib: error: {e}", file=sys.stderr)
+        return 2
+
+    import ray
+    import torch
+
+    from rsp_rllib.train import run_training
+
+    torch.set_num_threads(1)
+    try:
+        summary = run_training(
+            algo=args.algo, env=args.env, steps=args.steps, seed=args.seed,
+            out=args.out, beta=args.beta, env_config=env_config,
+            num_env_runners=args.num_env_runners,
+            num_envs_per_env_runner=args.num_envs_per_env_runner,
+            verbose=not args.quiet,
+        )
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

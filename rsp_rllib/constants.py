@@ -1,0 +1,79 @@
+"""Every string key the package uses: module ids, batch columns, metric keys.
+
+Keeping them in one place means a connector that writes a column and the module or
+learner that reads it can never disagree on its spelling.
+"""
+
+from __future__ import annotations
+
+# ---------------------------------------------------------------------------
+# Module ids.
+# ---------------------------------------------------------------------------
+#: The one module that all agents map to when they share a policy.
+SHARED_MODULE_ID = "shared"
+
+# ---------------------------------------------------------------------------
+# Observation dict keys (per agent) produced by ``rsp_rllib.envs.RSPMultiAgentEnv``.
+# ---------------------------------------------------------------------------
+#: The agent's raw local observation (what os^t is computed on).
+OBS_KEY = "obs"
+#: The environment's global state (for centralized critics / mixers).
+STATE_KEY = "state"
+#: 1.0 for an available action, 0.0 for an unavailable one.
+ACTION_MASK_KEY = "action_mask"
+
+#: PettingZoo's own convention for masked observations.
+PZ_OBSERVATION_KEY = "observation"
+PZ_ACTION_MASK_KEY = "action_mask"
+
+#: Info key a task sets to True/False at the end of an episode to report a win.
+INFO_WON_KEY = "won"
+
+# ---------------------------------------------------------------------------
+# Batch columns added by this package's connectors.
+# ---------------------------------------------------------------------------
+#: int64 [B], the agent's position in the ordered agent list.
+AGENT_INDEX = "rsp_agent_index"
+#: float32 [B], observation similarity os^t of the row's timestep (train batch only).
+OBS_SIMILARITY = "rsp_obs_similarity"
+#: float32 [B], the preference target T^t = smooth_step(tau - os^t) (train batch only).
+PREF_TARGET = "rsp_pref_target"
+#: float32 [B], the threshold tau in force when the target was computed.
+PREF_TAU = "rsp_pref_tau"
+
+# ---------------------------------------------------------------------------
+# Forward-pass outputs added by the RSP module.
+# ---------------------------------------------------------------------------
+#: float32 [B], the weight network's output g(o) in [0, 1].
+GATE = "rsp_gate"
+
+# ---------------------------------------------------------------------------
+# Config keys (``learner_config_dict`` / ``model_config``).
+# ---------------------------------------------------------------------------
+#: Key of the RSP options dict inside ``config.learner_config_dict``.
+RSP_LEARNER_CONFIG_KEY = "rsp"
+
+# ---------------------------------------------------------------------------
+# Metric keys. Env-runner metrics land under ``result["env_runners"][key]``;
+# learner metrics under ``result["learners"][module_id][key]``.
+# ---------------------------------------------------------------------------
+#: Mean over the iteration's episodes of each episode's mean RSA.
+RSA_EPISODE_MEAN = "rsa/episode_mean"
+#: Mean RSA over all timesteps sampled in the iteration.
+RSA_STEP_MEAN = "rsa/step_mean"
+#: Mean observation similarity os^t over the iteration's timesteps.
+OBS_SIM_MEAN = "obs_similarity/mean"
+#: Team return: per episode, the mean over agents of each agent's return.
+TEAM_RETURN_MEAN = "team/episode_return_mean"
+#: Fraction of finished episodes whose final info said ``won=True``.
+WIN_RATE = "team/win_rate"
+#: Episode length.
+EPISODE_LEN_MEAN = "team/episode_len_mean"
+
+#: Learner metrics (per module).
+PREF_LOSS = "rsp/pref_loss"
+PREF_TARGET_MEAN = "rsp/pref_target_mean"
+PREF_TAU_MEAN = "rsp/tau"
+GATE_MEAN = "rsp/gate_mean"
+#: Format with the agent index: ``GATE_MEAN_AGENT.format(i)``.
+GATE_MEAN_AGENT = "rsp/gate_mean_agent_{}"

@@ -1,0 +1,99 @@
+"""``enable_rsp``: revise an existing multi-agent PPOConfig with RSP."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.rsp_options import RSPOptions
+from rsp_rllib.algorithms.wiring import (
+    EnvToModuleFactory,
+    LearnerFactory,
+    resolve_agent_ids,
+)
+from rsp_rllib.rl_modules import RSPPolicyModule
+
+
+def enable_rsp(
+    config: PPOConfig,
+    *,
+    agent_ids: Sequence[Any] | None = None,
+    critic_input: str = "obs",
+    **rsp_options: Any,
+) -> PPOConfig:
+    """Returns a copy of ``config`` whose shared policy is revised with RSP.
+
+    ``config`` is a multi-agent ``PPOConfig`` (new API stack) whose agents all map to
+    one policy. The copy uses ``RSPPolicyModule`` (same hidden widths and activation
+    as the config's default module, a critic on the agent's observation like RLlib's
+    default), the agent-index and preference-target connectors (chained before any
+    connectors the config already had) and ``RSPPPOTorchLearner`` (PPO loss +
+    beta * L_pre). Everything else (env, PPO hyper-parameters, runners) is kept.
+
+    Args:
+        config: The config to revise (not modified).
+        agent_ids: Ordered agent ids; default: the env's ``possible_agents``.
+        critic_input: "obs" (RLlib's default critic) or "state" (needs a Dict
+            observation with a "state" key).
+        **rsp_options: Fields of ``RSPOptions`` (beta, gate, tau, gamma, ...).
+
+    Raises:
+        ValueError: not multi-agent, more than one policy, bad RSP options, or
+            agent ids that do not match the env.
+    """
+    if not isinstance(config, PPOConfig):
+        raise TypeError(f"enable_rsp needs a PPOConfig, got {type(config).__name__}")
+    options = RSPOptions().replace(**rsp_options)
+    if not config.is_multi_agent:
+        raise ValueError(
+            "enable_rsp needs a multi-agent config (config.multi_agent(policies=..., "
+            "policy_mapping_fn=...)) whose agents share one policy"
+        )
+    if len(config.policies) != 1:
+        raise ValueError(
+            "RSP revises one shared policy: the config must map every agent to a "
+            f"single policy, got policies {sorted(config.policies)}"
+        )
+    (module_id,) = list(config.policies)
+    env_ids = resolve_agent_ids(config)
+    ids = list(agent_ids) if agent_ids is not None else env_ids
+    if ids != env_ids:
+        raise ValueError(
+            f"agent_ids {ids} (n_agents={len(ids)}) do not match the env's "
+            f"possible_agents {env_ids} (n_agents={len(env_ids)})"
+        )
+
+    new = config.copy(copy_frozen=False)
+    base_model = config.model_config
+    model_config = {
+        "n_agents": len(ids),
+        "hidden": list(base_model.get("fcnet_hiddens") or [64, 64]),
+        "activation": base_model.get("fcnet_activation") or "tanh",
+        "critic_input": critic_input,
+        **options.model_config(),
+    }
+    new.rl_module(
+        rl_module_spec=MultiRLModuleSpec(
+            rl_module_specs={
+                module_id: RLModuleSpec(
+                    module_class=RSPPolicyModule, model_config=model_config
+                )
+            }
+        )
+    )
+    from rsp_rllib.algorithms.mappo.mappo_learner import RSPPPOTorchLearner
+
+    new.env_runners(
+        env_to_module_connector=EnvToModuleFactory(ids, config._env_to_module_connector)
+    )
+    new.learners(
+        learner_class=RSPPPOTorchLearner,
+        learner_connector=LearnerFactory(ids, options, config._learner_connector),
+        learner_config_dict={C.RSP_LEARNER_CONFIG_KEY: options.to_dict()},
+    )
+    return new

@@ -1,0 +1,58 @@
+"""Factories for the Multi-Agent Particle Environments (``mpe2`` package).
+
+``mpe2`` is imported lazily inside each factory so that importing
+:mod:`rsp_rllib.envs` stays cheap.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pettingzoo import ParallelEnv
+
+__all__ = ["SIMPLE_SPREAD_DEFAULTS", "simple_spread"]
+
+#: Accepted ``env_config`` keys of :func:`simple_spread` and their defaults.
+SIMPLE_SPREAD_DEFAULTS: dict[str, Any] = {
+    "N": 3,
+    "local_ratio": 0.5,
+    "max_cycles": 25,
+}
+
+
+def simple_spread(env_config: dict[str, Any]) -> ParallelEnv:
+    """Builds MPE ``simple_spread_v3`` as a PettingZoo ``ParallelEnv``.
+
+    ``N`` agents must cover ``N`` landmarks while avoiding collisions. Discrete
+    actions (``Discrete(5)``); with ``N=3`` each agent observes float32 ``[18]`` and
+    ``env.state()`` is float32 ``[54]``. The task has no win condition. Episodes are
+    truncated after ``max_cycles`` steps.
+
+    Args:
+        env_config: Overrides of :data:`SIMPLE_SPREAD_DEFAULTS` (``N``,
+            ``local_ratio``, ``max_cycles``).
+
+    Returns:
+        ``mpe2.simple_spread_v3.parallel_env(N=..., local_ratio=...,
+        max_cycles=..., continuous_actions=False)``.
+
+    Raises:
+        ValueError: If ``env_config`` has a key other than the accepted ones.
+        ImportError: If ``mpe2`` is not installed.
+    """
+    unknown = sorted(set(env_config) - set(SIMPLE_SPREAD_DEFAULTS), key=str)
+    if unknown:
+        raise ValueError(
+            f"Unknown env_config key(s) {unknown} for mpe/simple_spread; accepted "
+            f"keys: {sorted(SIMPLE_SPREAD_DEFAULTS)}."
+        )
+    try:
+        from mpe2 import simple_spread_v3
+    except ImportError as err:
+        raise ImportError(
+            "mpe/simple_spread needs the mpe2 package: `pip install mpe2`. (The "
+            "Multi-Agent Particle Environments moved from pettingzoo.mpe to the "
+            "separate mpe2 package.)"
+        ) from err
+    kwargs = {**SIMPLE_SPREAD_DEFAULTS, **env_config}
+    return simple_spread_v3.parallel_env(**kwargs, continuous_actions=False)

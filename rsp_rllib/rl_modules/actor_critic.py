@@ -1,0 +1,291 @@
+"""Actor-critic RLModules for agents that map to one module.
+
+All modules here take the same inputs and produce the same outputs as RLlib's
+``DefaultPPOTorchRLModule`` (``Columns.ACTION_DIST_INPUTS`` logits for a Discrete
+action space, ``compute_values`` returning ``[B]``), so PPO's learner uses them
+unchanged. They differ only in how the policy network is shared:
+
+* ``SharedPolicyModule``: one network for every agent, optionally with the agent-ID
+  one-hot appended to its input (pymarl2 / MAPPO's usual baseline).
+* ``IndividualPolicyModule``: no sharing; one network per agent.
+* ``RSPPolicyModule``: the revised shared policy of RSP,
+  ``(1 - g(o)) * shared(o) + g(o) * individual_a(o)``.
+
+Observations may be a plain Box (a user's own env) or a Dict with keys
+``obs`` / ``state`` / ``action_mask`` (``rsp_rllib.envs.RSPMultiAgentEnv``). The
+agent's index arrives as the batch column ``rsp_agent_index`` (added by
+``rsp_rllib.connectors.AgentIndexConnector``), never in the observation.
+
+``model_config`` keys (all optional except ``n_agents`` where the agent index is
+used): ``n_agents``, ``hidden`` (default [64, 64]), ``activation`` ("tanh"),
+``agent_id_onehot`` (bool), ``critic_input`` ("obs" or "state"), ``critic_hidden``,
+and for RSP ``gate`` ("learned" | "none"), ``gate_hidden`` ([32]),
+``share_trunk`` (bool), ``individual_hidden``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import gymnasium as gym
+import torch
+import torch.nn.functional as F
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.rl_module.apis.value_function_api import ValueFunctionAPI
+from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+from ray.rllib.core.rl_module.rl_module import RLModule
+from ray.rllib.core.rl_module.torch import TorchRLModule
+from ray.rllib.utils.annotations import override
+
+from rsp_rllib import constants as C
+from rsp_rllib.nn import MLP, GateNetwork, PerAgentMLP, mix_outputs
+
+_DEFAULTS: dict[str, Any] = {
+    "hidden": None,  # None: RLlib's ``fcnet_hiddens`` if given, else [64, 64].
+    "activation": None,  # None: RLlib's ``fcnet_activation`` if given, else "tanh".
+    "agent_id_onehot": False,
+    "critic_input": "obs",
+    "critic_hidden": None,  # None: same as "hidden".
+    "gate": "learned",
+    "gate_hidden": [32],
+    "share_trunk": False,
+    "individual_hidden": None,  # None: same as "hidden".
+}
+_RLLIB_MODEL_KEYS = {f.name for f in dataclasses.fields(DefaultModelConfig)}
+_GATES = ("learned", "none")
+_CRITIC_INPUTS = ("obs", "state")
+
+
+def _flat_dim(space: gym.Space, what: str) -> int:
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+        raise ValueError(f"{what} must be a 1-D Box, got {space}")
+    return int(space.shape[0])
+
+
+class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
+    """Base class: observation parsing, action masking, agent index, critic.
+
+    Subclasses implement ``_build_policy()`` and ``_policy_logits(obs, agent_index)``.
+    """
+
+    #: Whether the policy needs the ``rsp_agent_index`` column.
+    needs_agent_index: bool = True
+
+    @override(TorchRLModule)
+    def setup(self) -> None:
+        given = dict(self.model_config or {})
+        unknown = set(given) - set(_DEFAULTS) - {"n_agents"} - _RLLIB_MODEL_KEYS
+        if unknown:
+            raise ValueError(
+                f"{type(self).__name__}: unknown model_config keys {sorted(unknown)}; "
+                f"expected keys of {sorted([*_DEFAULTS, 'n_agents'])} (or RLlib's "
+                "DefaultModelConfig)"
+            )
+        cfg = {**_DEFAULTS, **{k: v for k, v in given.items() if k in _DEFAULTS}}
+        cfg["n_agents"] = given.get("n_agents")
+        # A drop-in for RLlib's default module: same widths unless told otherwise.
+        if cfg["hidden"] is None:
+            cfg["hidden"] = list(given.get("fcnet_hiddens") or [64, 64])
+        if cfg["activation"] is None:
+            cfg["activation"] = given.get("fcnet_activation") or "tanh"
+        if cfg["critic_hidden"] is None:
+            cfg["critic_hidden"] = list(cfg["hidden"])
+        self.cfg = cfg
+        if not isinstance(self.action_space, gym.spaces.Discrete):
+            raise ValueError(
+                f"{type(self).__name__} supports Discrete action spaces only, got "
+                f"{self.action_space}"
+            )
+        self.n_actions = int(self.action_space.n)
+
+        space = self.observation_space
+        self._dict_obs = isinstance(space, gym.spaces.Dict)
+        if self._dict_obs:
+            if C.OBS_KEY not in space.spaces:
+                raise ValueError(
+                    f"Dict observation space needs key {C.OBS_KEY!r}, got keys "
+                    f"{list(space.spaces)}"
+                )
+            self.obs_dim = _flat_dim(space[C.OBS_KEY], f"observation[{C.OBS_KEY!r}]")
+            self._has_mask = C.ACTION_MASK_KEY in space.spaces
+            state_space = space.spaces.get(C.STATE_KEY)
+        else:
+            self.obs_dim = _flat_dim(space, "observation space")
+            self._has_mask = False
+            state_space = None
+
+        n_agents = cfg["n_agents"]
+        if self.needs_agent_index or cfg["agent_id_onehot"]:
+            if not isinstance(n_agents, int) or n_agents < 1:
+                raise ValueError(
+                    f"{type(self).__name__}: model_config['n_agents'] must be a "
+                    f"positive int, got {n_agents!r}"
+                )
+        self.n_agents = n_agents
+
+        if cfg["critic_input"] not in _CRITIC_INPUTS:
+            raise ValueError(
+                f"critic_input must be one of {_CRITIC_INPUTS}, got "
+                f"{cfg['critic_input']!r}"
+            )
+        if cfg["critic_input"] == "state":
+            if state_space is None:
+                raise ValueError(
+                    "critic_input='state' (a centralized critic) needs a global state: "
+                    f"the observation space must be a Dict with key {C.STATE_KEY!r}, "
+                    f"got {space}. Wrap the env with rsp_rllib.envs.RSPMultiAgentEnv "
+                    "(with_state=True) or use critic_input='obs'."
+                )
+            critic_in = _flat_dim(state_space, f"observation[{C.STATE_KEY!r}]")
+        else:
+            critic_in = self.obs_dim
+        self.critic = MLP(critic_in, cfg["critic_hidden"], 1, activation=cfg["activation"])
+        self._build_policy()
+
+    # -- subclasses -------------------------------------------------------------
+    def _build_policy(self) -> None:
+        raise NotImplementedError
+
+    def _policy_logits(
+        self, obs: torch.Tensor, agent_index: torch.Tensor | None
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Returns unmasked logits ``[B, A]`` and extra train outputs."""
+        raise NotImplementedError
+
+    # -- helpers ----------------------------------------------------------------
+    def _obs(self, batch: dict[str, Any]) -> torch.Tensor:
+        obs = batch[Columns.OBS]
+        return obs[C.OBS_KEY] if self._dict_obs else obs
+
+    def _agent_index(self, batch: dict[str, Any]) -> torch.Tensor | None:
+        if not (self.needs_agent_index or self.cfg["agent_id_onehot"]):
+            return None
+        if C.AGENT_INDEX not in batch:
+            raise KeyError(
+                f"{type(self).__name__} needs the batch column {C.AGENT_INDEX!r}; add "
+                "rsp_rllib.connectors.AgentIndexConnector to the env-to-module and "
+                "learner pipelines (rsp_rllib.enable_rsp and MAPPOConfig do this)"
+            )
+        idx = batch[C.AGENT_INDEX].long()
+        return idx
+
+    def _one_hot(self, agent_index: torch.Tensor) -> torch.Tensor:
+        return F.one_hot(agent_index, self.n_agents).to(torch.float32)
+
+    def _logits(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, Any]]:
+        logits, extra = self._policy_logits(self._obs(batch), self._agent_index(batch))
+        if self._has_mask:
+            mask = batch[Columns.OBS][C.ACTION_MASK_KEY]
+            logits = torch.where(
+                mask > 0, logits, torch.full_like(logits, torch.finfo(logits.dtype).min)
+            )
+        return logits, extra
+
+    # -- RLModule API -----------------------------------------------------------
+    @override(RLModule)
+    def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        logits, _ = self._logits(batch)
+        return {Columns.ACTION_DIST_INPUTS: logits}
+
+    @override(RLModule)
+    def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        logits, extra = self._logits(batch)
+        return {Columns.ACTION_DIST_INPUTS: logits, **extra}
+
+    @override(ValueFunctionAPI)
+    def compute_values(
+        self, batch: dict[str, Any], embeddings: Any | None = None
+    ) -> torch.Tensor:
+        if self.cfg["critic_input"] == "state":
+            x = batch[Columns.OBS][C.STATE_KEY]
+        else:
+            x = self._obs(batch)
+        return self.critic(x).squeeze(-1)
+
+
+class SharedPolicyModule(MultiAgentActorCriticModule):
+    """One policy network for every agent (optionally fed the agent-ID one-hot)."""
+
+    #: Only with ``agent_id_onehot=True`` (the base class checks that option too).
+    needs_agent_index = False
+
+    def _build_policy(self) -> None:
+        cfg = self.cfg
+        in_dim = self.obs_dim + (self.n_agents if cfg["agent_id_onehot"] else 0)
+        self.pi = MLP(
+            in_dim, cfg["hidden"], self.n_actions, activation=cfg["activation"],
+            out_gain=0.01,
+        )
+
+    def _policy_logits(self, obs, agent_index):
+        x = obs if agent_index is None else torch.cat([obs, self._one_hot(agent_index)], -1)
+        return self.pi(x), {}
+
+
+class IndividualPolicyModule(MultiAgentActorCriticModule):
+    """No parameter sharing: one policy network per agent (batched in one call)."""
+
+    def _build_policy(self) -> None:
+        cfg = self.cfg
+        self.pi = PerAgentMLP(
+            self.obs_dim, cfg["hidden"], self.n_actions, n_agents=self.n_agents,
+            activation=cfg["activation"], out_gain=0.01,
+        )
+
+    def _policy_logits(self, obs, agent_index):
+        return self.pi(obs, agent_index), {}
+
+
+class RSPPolicyModule(MultiAgentActorCriticModule):
+    """RSP's revised shared policy (Eq. 7 / Eq. 8 of the paper).
+
+    ``logits_a(o) = (1 - g(o)) * shared(o) + g(o) * individual_a(o)``
+
+    * shared: the ordinary shared policy (trunk + head), optionally fed the
+      agent-ID one-hot like the base method;
+    * individual: a trunk shared among the individual networks (or, with
+      ``share_trunk=True``, the shared policy's own trunk) and one linear head per
+      agent; head a only sees rows of agent a;
+    * g: ``GateNetwork`` on the agent's observation (``gate="learned"``), or no
+      gate and a plain sum (``gate="none"``, the paper's Eq. 7 ablation).
+
+    The train forward pass also returns ``rsp_gate`` ([B]) for the preference loss.
+    """
+
+    def _build_policy(self) -> None:
+        cfg = self.cfg
+        if cfg["gate"] not in _GATES:
+            raise ValueError(f"gate must be one of {_GATES}, got {cfg['gate']!r}")
+        act = cfg["activation"]
+        shared_in = self.obs_dim + (self.n_agents if cfg["agent_id_onehot"] else 0)
+        self.shared_trunk = MLP(shared_in, cfg["hidden"], None, activation=act)
+        self.shared_head = MLP(
+            self.shared_trunk.out_dim, [], self.n_actions, activation=act, out_gain=0.01
+        )
+        if cfg["share_trunk"]:
+            self.individual_trunk = None
+            ind_dim = self.shared_trunk.out_dim
+        else:
+            hidden = cfg["individual_hidden"] or cfg["hidden"]
+            self.individual_trunk = MLP(self.obs_dim, hidden, None, activation=act)
+            ind_dim = self.individual_trunk.out_dim
+        self.individual_heads = PerAgentMLP(
+            ind_dim, [], self.n_actions, n_agents=self.n_agents, out_gain=0.01
+        )
+        self.gate = (
+            GateNetwork(self.obs_dim, cfg["gate_hidden"]) if cfg["gate"] == "learned"
+            else None
+        )
+
+    def _policy_logits(self, obs, agent_index):
+        shared_in = obs
+        if self.cfg["agent_id_onehot"]:
+            shared_in = torch.cat([obs, self._one_hot(agent_index)], -1)
+        h_shared = self.shared_trunk(shared_in)
+        shared = self.shared_head(h_shared)
+        h_ind = h_shared if self.individual_trunk is None else self.individual_trunk(obs)
+        individual = self.individual_heads(h_ind, agent_index)
+        g = None if self.gate is None else self.gate(obs)
+        extra = {} if g is None else {C.GATE: g}
+        return mix_outputs(shared, individual, g), extra

@@ -1,0 +1,202 @@
+"""One training run: config -> iterations -> progress.parquet + summary.json."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.registry import get_algorithm
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Writes ``data`` to ``path`` via a temp file and rename (never half-written)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_parquet(df: pd.DataFrame, path: Path) -> None:
+    """``df.to_parquet`` through a temp file and rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    os.close(fd)
+    try:
+        df.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _num(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def flatten_result(result: dict[str, Any]) -> dict[str, float | None]:
+    """The per-iteration metrics this project reports, from ``algo.train()``."""
+    er = result.get("env_runners", {})
+    row: dict[str, float | None] = {
+        "env_steps": _num(result.get("num_env_steps_sampled_lifetime")),
+        "episode_return_mean": _num(er.get(C.TEAM_RETURN_MEAN)),
+        "rllib_episode_return_mean": _num(er.get("episode_return_mean")),
+        "episode_len_mean": _num(er.get(C.EPISODE_LEN_MEAN)),
+        "rsa_mean": _num(er.get(C.RSA_EPISODE_MEAN)),
+        "rsa_step_mean": _num(er.get(C.RSA_STEP_MEAN)),
+        "obs_similarity_mean": _num(er.get(C.OBS_SIM_MEAN)),
+        "win_rate": _num(er.get(C.WIN_RATE)),
+        "num_episodes": _num(er.get("num_episodes")),
+    }
+    for module_id, stats in (result.get("learners") or {}).items():
+        if module_id.startswith("__") or not isinstance(stats, dict):
+            continue
+        for key in ("policy_loss", "vf_loss", "entropy", "vf_explained_var"):
+            row[key] = _num(stats.get(key))
+        for key, value in stats.items():
+            if key.startswith("rsp/"):
+                row[key.replace("/", "_")] = _num(value)
+    return row
+
+
+def progress_line(i: int, row: dict[str, Any], total_steps: int, sps: float,
+                  eta_s: float) -> str:
+    def f(key: str, fmt: str = "{:.3f}") -> str:
+        v = row.get(key)
+        return "-" if v is None else fmt.format(v)
+
+    return (
+        f"iter {i:4d} | steps {int(row['env_steps'] or 0):>8d}/{total_steps} | "
+        f"{sps:7.0f} steps/s | return {f('episode_return_mean', '{:.2f}')} | "
+        f"win {f('win_rate', '{:.2f}')} | RSA {f('rsa_mean')} | "
+        f"os {f('obs_similarity_mean', '{:.4f}')} | g {f('rsp_gate_mean')} | "
+        f"ETA {eta_s:5.0f}s"
+    )
+
+
+def run_training(
+    *,
+    algo: str,
+    env: str,
+    steps: int,
+    seed: int,
+    out: str | os.PathLike | None,
+    beta: float | None = None,
+    env_config: dict[str, Any] | None = None,
+    num_env_runners: int = 0,
+    num_envs_per_env_runner: int | None = None,
+    verbose: bool = True,
+) -> dict[str, Any]:
+    """Trains ``algo`` on ``env`` for at least ``steps`` env steps.
+
+    Writes ``out/progress.parquet`` (one row per iteration, rewritten atomically
+    after each one, so an interrupted run keeps what it did) and
+    ``out/summary.json``. Returns the summary.
+    """
+    import ray
+
+    variant = get_algorithm(algo)
+    if beta is not None and not variant.uses_beta:
+        raise ValueError(f"--beta applies to RSP variants only, not {algo!r}")
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    config = variant.build(beta).task(env, env_config).debugging(seed=seed)
+    config.env_runners(num_env_runners=num_env_runners)
+    if num_envs_per_env_runner is not None:
+        config.env_runners(num_envs_per_env_runner=num_envs_per_env_runner)
+    out_dir = Path(out) if out is not None else None
+    options = config.rsp_options
+    eff_beta = None if options is None else options.beta
+
+    if not ray.is_initialized():
+        if os.environ.get("RAY_ADDRESS"):
+            ray.init()
+        else:
+            ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False)
+    algorithm = config.build_algo()
+    rows: list[dict[str, Any]] = []
+    train_time = 0.0
+    try:
+        i = 0
+        while True:
+            t0 = time.perf_counter()
+            result = algorithm.train()
+            dt = time.perf_counter() - t0
+            train_time += dt
+            row = {"iteration": i, "time_s": train_time, **flatten_result(result)}
+            prev = rows[-1]["env_steps"] if rows else 0.0
+            row["iter_env_steps_per_s"] = ((row["env_steps"] or 0) - prev) / dt
+            rows.append(row)
+            done = int(row["env_steps"] or 0)
+            sps = done / train_time if train_time > 0 else 0.0
+            if verbose:
+                eta = max(steps - done, 0) / sps if sps > 0 else float("nan")
+                print(progress_line(i, row, steps, sps, eta), flush=True)
+            if out_dir is not None:
+                atomic_write_parquet(_frame(rows, algo, variant, env, seed, eff_beta),
+                                     out_dir / "progress.parquet")
+            i += 1
+            if done >= steps:
+                break
+    finally:
+        algorithm.stop()
+
+    last = rows[-1]
+    summary = {
+        "algo": algo,
+        "base": variant.base,
+        "variant": variant.variant,
+        "env": env,
+        "env_config": env_config or {},
+        "seed": seed,
+        "beta": eff_beta,
+        "env_steps": int(last["env_steps"] or 0),
+        "iterations": len(rows),
+        "episode_return_mean": last["episode_return_mean"],
+        "rsa_mean": last["rsa_mean"],
+        "win_rate": last["win_rate"],
+        "env_steps_per_s": (last["env_steps"] or 0) / train_time,
+        "train_time_s": train_time,
+        "num_env_runners": num_env_runners,
+        "num_envs_per_env_runner": config.num_envs_per_env_runner,
+    }
+    if out_dir is not None:
+        atomic_write_bytes(
+            out_dir / "summary.json", json.dumps(summary, indent=2).encode()
+        )
+    return summary
+
+
+def _frame(rows, algo, variant, env, seed, eff_beta) -> pd.DataFrame:
+    df = pd.DataFrame(rows)
+    df.insert(0, "algo", algo)
+    df.insert(1, "variant", variant.variant)
+    df.insert(2, "env", env)
+    df.insert(3, "seed", seed)
+    df.insert(4, "beta", beta)
+    return df
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit("use the `rsp-rllib train` command")
