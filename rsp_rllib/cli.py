@@ -53,18 +53,29 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train one algorithm on one task")
     t.add_argument("--algo", required=True, help="see `rsp-rllib list-algos`")
     t.add_argument(
-        "--env", required=True,
+        "--env",
+        required=True,
         help="registered task (see `rsp-rllib list-tasks`) or a PettingZoo "
         "ParallelEnv factory as package.module:factory",
     )
     t.add_argument("--steps", type=_pos_int, default=50_000, help="env steps")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", default=None, help="output dir (progress.parquet, "
-                   "summary.json)")
-    t.add_argument("--beta", type=_nonneg_float, default=None,
-                   help="RSP preference-loss weight (RSP variants only)")
-    t.add_argument("--env-config", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="keyword arguments for the task's factory")
+    t.add_argument(
+        "--out", default=None, help="output dir (progress.parquet, summary.json)"
+    )
+    t.add_argument(
+        "--beta",
+        type=_nonneg_float,
+        default=None,
+        help="RSP preference-loss weight (RSP variants only)",
+    )
+    t.add_argument(
+        "--env-config",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="keyword arguments for the task's factory",
+    )
     t.add_argument("--num-env-runners", type=int, default=0)
     t.add_argument("--num-envs-per-env-runner", type=_pos_int, default=None)
     t.add_argument("--quiet", action="store_true", help="no per-iteration lines")
@@ -80,14 +91,24 @@ def main(argv: list[str] | None = None) -> int:
         from rsp_rllib.envs import list_tasks
 
         rows = [
-            (s.name, str(s.n_agents), "yes" if s.has_state else "no",
-             "yes" if s.has_win else "no", s.extra or "-", s.description)
+            (
+                s.name,
+                str(s.n_agents),
+                "yes" if s.has_state else "no",
+                "yes" if s.has_win else "no",
+                s.extra or "-",
+                s.description,
+            )
             for s in list_tasks()
         ]
         header = ("task", "agents", "state", "win", "extra", "description")
         widths = [max(len(r[i]) for r in [header, *rows]) for i in range(5)]
         for r in [header, *rows]:
-            print("  ".join(c.ljust(w) for c, w in zip(r[:5], widths)) + "  " + r[5])
+            print(
+                "  ".join(c.ljust(w) for c, w in zip(r[:5], widths, strict=True))
+                + "  "
+                + r[5]
+            )
         return 0
     if args.command == "list-algos":
         from rsp_rllib.algorithms.registry import ALGORITHMS
@@ -116,8 +137,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     try:
         summary = run_training(
-            algo=args.algo, env=args.env, steps=args.steps, seed=args.seed,
-            out=args.out, beta=args.beta, env_config=env_config,
+            algo=args.algo,
+            env=args.env,
+            steps=args.steps,
+            seed=args.seed,
+            out=args.out,
+            beta=args.beta,
+            env_config=env_config,
             num_env_runners=args.num_env_runners,
             num_envs_per_env_runner=args.num_envs_per_env_runner,
             verbose=not args.quiet,

@@ -80,8 +80,9 @@ def flatten_result(result: dict[str, Any]) -> dict[str, float | None]:
     return row
 
 
-def progress_line(i: int, row: dict[str, Any], total_steps: int, sps: float,
-                  eta_s: float) -> str:
+def progress_line(
+    i: int, row: dict[str, Any], total_steps: int, sps: float, eta_s: float
+) -> str:
     def f(key: str, fmt: str = "{:.3f}") -> str:
         v = row.get(key)
         return "-" if v is None else fmt.format(v)
@@ -154,8 +155,10 @@ def run_training(
                 eta = max(steps - done, 0) / sps if sps > 0 else float("nan")
                 print(progress_line(i, row, steps, sps, eta), flush=True)
             if out_dir is not None:
-                atomic_write_parquet(_frame(rows, algo, variant, env, seed, eff_beta),
-                                     out_dir / "progress.parquet")
+                atomic_write_parquet(
+                    _frame(rows, algo, variant, env, seed, eff_beta),
+                    out_dir / "progress.parquet",
+                )
             i += 1
             if done >= steps:
                 break
@@ -188,7 +191,7 @@ def run_training(
     return summary
 
 
-def _frame(rows, algo, variant, env, seed, eff_beta) -> pd.DataFrame:
+def _frame(rows, algo, variant, env, seed, beta) -> pd.DataFrame:
     df = pd.DataFrame(rows)
     df.insert(0, "algo", algo)
     df.insert(1, "variant", variant.variant)

@@ -52,13 +52,21 @@ class RSPOptions:
         if self.tau is not None and not (
             isinstance(self.tau, (int, float)) and math.isfinite(self.tau)
         ):
-            raise ValueError(f"RSP tau must be a finite number or None, got {self.tau!r}")
+            raise ValueError(
+                f"RSP tau must be a finite number or None, got {self.tau!r}"
+            )
         if not (isinstance(self.gamma, (int, float)) and self.gamma > 0):
-            raise ValueError(f"RSP gamma (smooth-step width) must be > 0, got {self.gamma!r}")
+            raise ValueError(
+                f"RSP gamma (smooth-step width) must be > 0, got {self.gamma!r}"
+            )
         if not (isinstance(self.tau_window, int) and self.tau_window >= 1):
-            raise ValueError(f"RSP tau_window must be an int >= 1, got {self.tau_window!r}")
+            raise ValueError(
+                f"RSP tau_window must be an int >= 1, got {self.tau_window!r}"
+            )
         if not self.gate_hidden or any(int(w) < 1 for w in self.gate_hidden):
-            raise ValueError(f"RSP gate_hidden must be positive widths, got {self.gate_hidden!r}")
+            raise ValueError(
+                f"RSP gate_hidden must be positive widths, got {self.gate_hidden!r}"
+            )
         object.__setattr__(self, "gate_hidden", tuple(int(w) for w in self.gate_hidden))
 
     def replace(self, **changes: Any) -> RSPOptions:

@@ -55,7 +55,8 @@ class LearnerFactory:
         if self.rsp is not None and self.rsp.gate == "learned":
             pieces.append(
                 PreferenceTargetConnector(
-                    tau=self.rsp.tau, gamma=self.rsp.gamma,
+                    tau=self.rsp.tau,
+                    gamma=self.rsp.gamma,
                     tau_window=self.rsp.tau_window,
                 )
             )

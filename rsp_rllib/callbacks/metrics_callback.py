@@ -20,8 +20,9 @@ from rsp_rllib.metrics import observation_similarity, rsa
 logger = logging.getLogger(__name__)
 
 
-def _agent_arrays(chunks: list[Any]) -> tuple[list[Any], np.ndarray, np.ndarray,
-                                               np.ndarray] | None:
+def _agent_arrays(
+    chunks: list[Any],
+) -> tuple[list[Any], np.ndarray, np.ndarray, np.ndarray] | None:
     """Actions ``[T, n]``, obs ``[T, n, L]``, team reward ``[T]`` over the chunks."""
     agents = sorted(chunks[-1].agent_episodes, key=str)
     acts, obs, rews = [], [], []
@@ -33,8 +34,12 @@ def _agent_arrays(chunks: list[Any]) -> tuple[list[Any], np.ndarray, np.ndarray,
                 continue
             n = len(sa)
             a_parts.append(np.asarray(sa.get_actions(slice(0, n))).reshape(n))
-            o_parts.append(raw_observations(sa.get_observations(slice(0, n))).reshape(n, -1))
-            r_parts.append(np.asarray(sa.get_rewards(slice(0, n)), np.float64).reshape(n))
+            o_parts.append(
+                raw_observations(sa.get_observations(slice(0, n))).reshape(n, -1)
+            )
+            r_parts.append(
+                np.asarray(sa.get_rewards(slice(0, n)), np.float64).reshape(n)
+            )
         if not a_parts:
             return None
         acts.append(np.concatenate(a_parts))
@@ -104,8 +109,14 @@ class RSPMetricsCallback(RLlibCallback):
         if won is not None:
             metrics_logger.log_value(C.WIN_RATE, float(won), reduce="mean")
 
-    def on_train_result(self, *, algorithm: Any = None, metrics_logger: Any = None,
-                        result: dict, **kwargs: Any) -> None:
+    def on_train_result(
+        self,
+        *,
+        algorithm: Any = None,
+        metrics_logger: Any = None,
+        result: dict,
+        **kwargs: Any,
+    ) -> None:
         runners = result.get("env_runners", {})
         steps = runners.pop("rsa/_steps", None)
         total = runners.pop("rsa/_sum", None)

@@ -37,7 +37,9 @@ class AgentIndexConnector(ConnectorV2):
     ) -> None:
         super().__init__(input_observation_space, input_action_space, **kwargs)
         if len(agent_ids) == 0 or len(set(agent_ids)) != len(agent_ids):
-            raise ValueError(f"agent_ids must be non-empty and unique, got {agent_ids!r}")
+            raise ValueError(
+                f"agent_ids must be non-empty and unique, got {agent_ids!r}"
+            )
         self.agent_ids = list(agent_ids)
         self._index = {aid: i for i, aid in enumerate(self.agent_ids)}
         self._as_learner_connector = as_learner_connector
@@ -54,8 +56,9 @@ class AgentIndexConnector(ConnectorV2):
             ) from None
 
     @override(ConnectorV2)
-    def __call__(self, *, rl_module, batch, episodes, explore=None, shared_data=None,
-                 **kwargs) -> Any:
+    def __call__(
+        self, *, rl_module, batch, episodes, explore=None, shared_data=None, **kwargs
+    ) -> Any:
         if C.AGENT_INDEX in batch:
             return batch
         for sa_episode in self.single_agent_episode_iterator(

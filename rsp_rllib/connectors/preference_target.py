@@ -106,8 +106,9 @@ class PreferenceTargetConnector(ConnectorV2):
         (t_len,) = lengths
         obs = np.stack(
             [
-                raw_observations(sa.get_observations(slice(0, t_len)))
-                .reshape(t_len, -1)
+                raw_observations(sa.get_observations(slice(0, t_len))).reshape(
+                    t_len, -1
+                )
                 for sa in agent_episodes
             ],
             axis=1,
@@ -115,14 +116,17 @@ class PreferenceTargetConnector(ConnectorV2):
         return observation_similarity(obs)
 
     @override(ConnectorV2)
-    def __call__(self, *, rl_module, batch, episodes, explore=None, shared_data=None,
-                 **kwargs) -> Any:
+    def __call__(
+        self, *, rl_module, batch, episodes, explore=None, shared_data=None, **kwargs
+    ) -> Any:
         if C.PREF_TARGET in batch:
             return batch
         per_episode = []
         for episode in episodes:
             agent_episodes = [episode.agent_episodes[aid] for aid in episode.agent_ids]
-            per_episode.append((agent_episodes, self.episode_similarity(agent_episodes)))
+            per_episode.append(
+                (agent_episodes, self.episode_similarity(agent_episodes))
+            )
         if self.tau is None and per_episode:
             self._push(np.concatenate([os_t for _, os_t in per_episode]))
         tau = self.current_tau() if per_episode else 0.0

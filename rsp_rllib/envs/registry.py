@@ -218,8 +218,7 @@ def _import_factory(path: str) -> EnvFactory:
         module = importlib.import_module(module_name)
     except ImportError as err:
         raise ValueError(
-            f"Cannot import module {module_name!r} of env import path {path!r}: "
-            f"{err}"
+            f"Cannot import module {module_name!r} of env import path {path!r}: {err}"
         ) from err
     obj: Any = module
     try:
@@ -328,8 +327,7 @@ register_task(
     TaskSpec(
         name="mpe/simple_spread",
         description=(
-            "MPE simple_spread_v3 (mpe2): N agents cover N landmarks, discrete "
-            "actions."
+            "MPE simple_spread_v3 (mpe2): N agents cover N landmarks, discrete actions."
         ),
         factory=mpe.simple_spread,
         n_agents=3,

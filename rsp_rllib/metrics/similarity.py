@@ -41,7 +41,9 @@ def rsa(actions: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
     return out[0] if single else out
 
 
-def observation_similarity(obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+def observation_similarity(
+    obs: np.ndarray, alive: np.ndarray | None = None
+) -> np.ndarray:
     """Observation similarity os^t: mean over features of the std across agents.
 
     Stack the n agents' observations into an n x L matrix, take the population

@@ -12,7 +12,9 @@ from torch import nn
 def _activation(name: str) -> type[nn.Module]:
     table = {"relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
     if name not in table:
-        raise ValueError(f"unknown activation {name!r}; expected one of {sorted(table)}")
+        raise ValueError(
+            f"unknown activation {name!r}; expected one of {sorted(table)}"
+        )
     return table[name]
 
 
@@ -70,7 +72,9 @@ class PerAgentLinear(nn.Module):
         gain: Orthogonal init gain of each agent's weight.
     """
 
-    def __init__(self, n_agents: int, in_dim: int, out_dim: int, *, gain: float) -> None:
+    def __init__(
+        self, n_agents: int, in_dim: int, out_dim: int, *, gain: float
+    ) -> None:
         super().__init__()
         weight = torch.empty(n_agents, in_dim, out_dim)
         for a in range(n_agents):
@@ -117,7 +121,10 @@ class PerAgentMLP(nn.Module):
         layers: list[nn.Module] = []
         last = in_dim
         for width in hidden:
-            layers += [PerAgentLinear(n_agents, last, width, gain=math.sqrt(2.0)), act()]
+            layers += [
+                PerAgentLinear(n_agents, last, width, gain=math.sqrt(2.0)),
+                act(),
+            ]
             last = width
         if out_dim is not None:
             layers.append(PerAgentLinear(n_agents, last, out_dim, gain=out_gain))

@@ -140,7 +140,9 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
             critic_in = _flat_dim(state_space, f"observation[{C.STATE_KEY!r}]")
         else:
             critic_in = self.obs_dim
-        self.critic = MLP(critic_in, cfg["critic_hidden"], 1, activation=cfg["activation"])
+        self.critic = MLP(
+            critic_in, cfg["critic_hidden"], 1, activation=cfg["activation"]
+        )
         self._build_policy()
 
     # -- subclasses -------------------------------------------------------------
@@ -214,12 +216,19 @@ class SharedPolicyModule(MultiAgentActorCriticModule):
         cfg = self.cfg
         in_dim = self.obs_dim + (self.n_agents if cfg["agent_id_onehot"] else 0)
         self.pi = MLP(
-            in_dim, cfg["hidden"], self.n_actions, activation=cfg["activation"],
+            in_dim,
+            cfg["hidden"],
+            self.n_actions,
+            activation=cfg["activation"],
             out_gain=0.01,
         )
 
     def _policy_logits(self, obs, agent_index):
-        x = obs if agent_index is None else torch.cat([obs, self._one_hot(agent_index)], -1)
+        x = (
+            obs
+            if agent_index is None
+            else torch.cat([obs, self._one_hot(agent_index)], -1)
+        )
         return self.pi(x), {}
 
 
@@ -229,8 +238,12 @@ class IndividualPolicyModule(MultiAgentActorCriticModule):
     def _build_policy(self) -> None:
         cfg = self.cfg
         self.pi = PerAgentMLP(
-            self.obs_dim, cfg["hidden"], self.n_actions, n_agents=self.n_agents,
-            activation=cfg["activation"], out_gain=0.01,
+            self.obs_dim,
+            cfg["hidden"],
+            self.n_actions,
+            n_agents=self.n_agents,
+            activation=cfg["activation"],
+            out_gain=0.01,
         )
 
     def _policy_logits(self, obs, agent_index):
@@ -274,7 +287,8 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
             ind_dim, [], self.n_actions, n_agents=self.n_agents, out_gain=0.01
         )
         self.gate = (
-            GateNetwork(self.obs_dim, cfg["gate_hidden"]) if cfg["gate"] == "learned"
+            GateNetwork(self.obs_dim, cfg["gate_hidden"])
+            if cfg["gate"] == "learned"
             else None
         )
 
@@ -284,7 +298,9 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
             shared_in = torch.cat([obs, self._one_hot(agent_index)], -1)
         h_shared = self.shared_trunk(shared_in)
         shared = self.shared_head(h_shared)
-        h_ind = h_shared if self.individual_trunk is None else self.individual_trunk(obs)
+        h_ind = (
+            h_shared if self.individual_trunk is None else self.individual_trunk(obs)
+        )
         individual = self.individual_heads(h_ind, agent_index)
         g = None if self.gate is None else self.gate(obs)
         extra = {} if g is None else {C.GATE: g}

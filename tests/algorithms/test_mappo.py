@@ -12,8 +12,9 @@ from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
 
 def small(config: MAPPOConfig, seed: int = 0) -> MAPPOConfig:
     return (
-        config.training(train_batch_size_per_learner=500, minibatch_size=250,
-                        num_epochs=2)
+        config.training(
+            train_batch_size_per_learner=500, minibatch_size=250, num_epochs=2
+        )
         .env_runners(num_envs_per_env_runner=4)
         .debugging(seed=seed)
     )
@@ -28,8 +29,13 @@ def test_every_variant_trains_and_reports_metrics(ray_start, name):
     finally:
         algo.stop()
     er = result["env_runners"]
-    for key in (C.RSA_EPISODE_MEAN, C.RSA_STEP_MEAN, C.OBS_SIM_MEAN,
-                C.TEAM_RETURN_MEAN, C.EPISODE_LEN_MEAN):
+    for key in (
+        C.RSA_EPISODE_MEAN,
+        C.RSA_STEP_MEAN,
+        C.OBS_SIM_MEAN,
+        C.TEAM_RETURN_MEAN,
+        C.EPISODE_LEN_MEAN,
+    ):
         assert key in er, key
     assert 1 / 3 - 1e-9 <= er[C.RSA_EPISODE_MEAN] <= 1.0
     assert er[C.EPISODE_LEN_MEAN] == 25
@@ -53,8 +59,11 @@ def test_train_batch_logp_matches_sampling_logp(ray_start):
         episodes = runner.sample(num_timesteps=300, random_actions=False)
         learner = algo.learner_group._learner
         batch = learner._learner_connector(
-            rl_module=learner.module, batch={}, episodes=episodes,
-            shared_data={}, metrics=learner.metrics,
+            rl_module=learner.module,
+            batch={},
+            episodes=episodes,
+            shared_data={},
+            metrics=learner.metrics,
         )[C.SHARED_MODULE_ID]
         module = learner.module[C.SHARED_MODULE_ID]
         with torch.no_grad():
@@ -71,10 +80,8 @@ def test_train_batch_logp_matches_sampling_logp(ray_start):
 
 
 def test_rsp_learns_distinct_roles_where_plain_sharing_cannot(ray_start):
-    """distinct_roles: ideal return 25; a shared policy without identity gets <= 25/3."""
-    config = (
-        MAPPOConfig().task("builtin/distinct_roles").rsp().debugging(seed=3)
-    )
+    """distinct_roles: ideal return 25; sharing without identity gets <= 25/3."""
+    config = MAPPOConfig().task("builtin/distinct_roles").rsp().debugging(seed=3)
     algo = config.build_algo()
     try:
         returns = []
@@ -91,11 +98,15 @@ def test_algorithm_class_default_config_is_mappo():
 
 def test_seeded_runs_are_reproducible(ray_start):
     def run():
-        algo = small(MAPPOConfig().task("builtin/same_action").rsp(), seed=7).build_algo()
+        algo = small(
+            MAPPOConfig().task("builtin/same_action").rsp(), seed=7
+        ).build_algo()
         try:
             r = [algo.train() for _ in range(2)][-1]
             w = algo.get_module(C.SHARED_MODULE_ID).state_dict()
-            return r["env_runners"][C.TEAM_RETURN_MEAN], {k: v.clone() for k, v in w.items()}
+            return r["env_runners"][C.TEAM_RETURN_MEAN], {
+                k: v.clone() for k, v in w.items()
+            }
         finally:
             algo.stop()
 

@@ -52,7 +52,10 @@ def make_episode(rng, t_len):
             actions={a: int(rng.integers(K)) for a in AGENTS},
             rewards={a: 1.0 for a in AGENTS},
             extra_model_outputs={a: {} for a in AGENTS},
-            truncateds={"__all__": t == t_len - 1, **{a: t == t_len - 1 for a in AGENTS}},
+            truncateds={
+                "__all__": t == t_len - 1,
+                **{a: t == t_len - 1 for a in AGENTS},
+            },
         )
     return ep
 
@@ -77,8 +80,9 @@ def run_learner_pipeline(config, episodes):
     assert isinstance(module, MultiRLModule)
     for ep in episodes:
         ep.to_numpy()
-    return pipeline(rl_module=module, batch={}, episodes=episodes, explore=False,
-                    shared_data={})
+    return pipeline(
+        rl_module=module, batch={}, episodes=episodes, explore=False, shared_data={}
+    )
 
 
 def test_learner_columns_line_up_with_observation_rows(config):
@@ -98,8 +102,10 @@ def test_preference_target_is_smooth_step_of_tau_minus_os(config):
         np.stack(
             [
                 np.stack(
-                    [episodes[0].agent_episodes[a].get_observations(t)[C.OBS_KEY]
-                     for a in AGENTS]
+                    [
+                        episodes[0].agent_episodes[a].get_observations(t)[C.OBS_KEY]
+                        for a in AGENTS
+                    ]
                 )
                 for t in range(6)
             ]
@@ -110,7 +116,9 @@ def test_preference_target_is_smooth_step_of_tau_minus_os(config):
     for row in os_col:
         np.testing.assert_allclose(row, expected_os, rtol=1e-5)
     target = np.asarray(batch[C.PREF_TARGET]).reshape(3, 6)
-    np.testing.assert_allclose(target[0], smooth_step(0.5 - expected_os, 2.0), rtol=1e-5)
+    np.testing.assert_allclose(
+        target[0], smooth_step(0.5 - expected_os, 2.0), rtol=1e-5
+    )
     assert np.all(np.asarray(batch[C.PREF_TAU]) == 0.5)
 
 
@@ -127,7 +135,9 @@ def test_running_median_tau_and_its_state():
 
 def test_unknown_agent_is_a_clear_error():
     piece = AgentIndexConnector(agent_ids=["a", "b"])
-    with pytest.raises(ValueError, match=r"agent 'c' is not in the configured agent_ids"):
+    with pytest.raises(
+        ValueError, match=r"agent 'c' is not in the configured agent_ids"
+    ):
         piece.index_of("c")
     with pytest.raises(ValueError, match="unique"):
         AgentIndexConnector(agent_ids=["a", "a"])

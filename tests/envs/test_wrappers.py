@@ -187,9 +187,7 @@ def test_reset_step_truncation() -> None:
         assert o[ACTION_MASK_KEY].dtype == np.float32
         np.testing.assert_array_equal(o[STATE_KEY], env.raw_env.state())
     for t in range(1, 26):
-        obs, rewards, terms, truncs, infos = env.step(
-            dict.fromkeys(env.agents, 0)
-        )
+        obs, rewards, terms, truncs, infos = env.step(dict.fromkeys(env.agents, 0))
         assert set(obs) == set(env.possible_agents)
         assert all(type(r) is float for r in rewards.values())
         assert terms == {**dict.fromkeys(env.possible_agents, False), ALL: False}

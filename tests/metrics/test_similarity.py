@@ -33,7 +33,9 @@ def test_rsa_rejects_bad_input():
 
 
 def test_os_is_mean_population_std():
-    obs = np.array([[[0.0, 1.0], [2.0, 1.0]], [[1.0, 1.0], [1.0, 1.0]]])  # [T=2, n=2, L=2]
+    obs = np.array(
+        [[[0.0, 1.0], [2.0, 1.0]], [[1.0, 1.0], [1.0, 1.0]]]
+    )  # [T=2, n=2, L=2]
     np.testing.assert_allclose(observation_similarity(obs), [0.5, 0.0])
     assert observation_similarity(obs[0]) == pytest.approx(0.5)
 

@@ -56,6 +56,8 @@ def test_mixture_endpoints_and_sum():
     torch.testing.assert_close(mix_outputs(s, i, torch.zeros(4)), s)
     torch.testing.assert_close(mix_outputs(s, i, torch.ones(4)), i)
     torch.testing.assert_close(mix_outputs(s, i, None), s + i)
-    torch.testing.assert_close(mix_outputs(s, i, torch.full((4,), 0.25)), 0.75 * s + 0.25 * i)
+    torch.testing.assert_close(
+        mix_outputs(s, i, torch.full((4,), 0.25)), 0.75 * s + 0.25 * i
+    )
     with pytest.raises(ValueError, match="same shape"):
         mix_outputs(s, torch.zeros(4, 2), None)

@@ -24,8 +24,9 @@ def test_continuous_at_band_edges():
     g = 1.0
     eps = 1e-6
     for edge, value in [(-g / 2, 0.0), (g / 2, 1.0)]:
-        inside = smooth_step(torch.tensor([edge + (eps if value == 0 else -eps)],
-                                          dtype=torch.float64), g)
+        inside = smooth_step(
+            torch.tensor([edge + (eps if value == 0 else -eps)], dtype=torch.float64), g
+        )
         assert inside.item() == pytest.approx(value, abs=1e-5)
 
 

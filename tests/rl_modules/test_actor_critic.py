@@ -25,8 +25,12 @@ ACT_SPACE = gym.spaces.Discrete(ACTS)
 
 def make(cls, **model_config):
     torch.manual_seed(0)
-    cfg = {"n_agents": N_AGENTS, "hidden": [16, 16], "critic_input": "state",
-           **model_config}
+    cfg = {
+        "n_agents": N_AGENTS,
+        "hidden": [16, 16],
+        "critic_input": "state",
+        **model_config,
+    }
     return cls(observation_space=DICT_SPACE, action_space=ACT_SPACE, model_config=cfg)
 
 
@@ -112,7 +116,9 @@ def test_preference_loss_gradient_reaches_gate_not_target():
     loss = preference_loss(g, target, N_AGENTS, None)
     loss.backward()
     assert target.grad is None
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.gate.parameters())
+    assert any(
+        p.grad is not None and p.grad.abs().sum() > 0 for p in m.gate.parameters()
+    )
     # The policy heads do not depend on L_pre.
     assert all(p.grad is None for p in m.individual_heads.parameters())
     expected = N_AGENTS * (g.detach() - 0.9).abs().mean()
@@ -139,7 +145,8 @@ def test_individual_head_a_gets_no_gradient_from_agent_b():
 def test_box_observation_drop_in():
     space = gym.spaces.Box(-1, 1, (OBS,), np.float32)
     m = RSPPolicyModule(
-        observation_space=space, action_space=ACT_SPACE,
+        observation_space=space,
+        action_space=ACT_SPACE,
         model_config={"n_agents": 2, "fcnet_hiddens": [32], "fcnet_activation": "relu"},
     )
     assert m.cfg["hidden"] == [32] and m.cfg["activation"] == "relu"
@@ -166,14 +173,22 @@ def test_plain_shared_needs_no_agent_index():
 def test_bad_configs():
     box = gym.spaces.Box(-1, 1, (OBS,), np.float32)
     with pytest.raises(ValueError, match="needs a global state"):
-        RSPPolicyModule(observation_space=box, action_space=ACT_SPACE,
-                        model_config={"n_agents": 2, "critic_input": "state"})
-    with pytest.raises(ValueError, match=r"model_config\['n_agents'\] must be a positive"):
+        RSPPolicyModule(
+            observation_space=box,
+            action_space=ACT_SPACE,
+            model_config={"n_agents": 2, "critic_input": "state"},
+        )
+    with pytest.raises(
+        ValueError, match=r"model_config\['n_agents'\] must be a positive"
+    ):
         RSPPolicyModule(observation_space=box, action_space=ACT_SPACE, model_config={})
     with pytest.raises(ValueError, match="unknown model_config keys"):
         make(RSPPolicyModule, gaet="learned")
     with pytest.raises(ValueError, match="gate must be one of"):
         make(RSPPolicyModule, gate="soft")
     with pytest.raises(ValueError, match="Discrete action spaces only"):
-        RSPPolicyModule(observation_space=box, action_space=gym.spaces.Box(-1, 1, (2,)),
-                        model_config={"n_agents": 2})
+        RSPPolicyModule(
+            observation_space=box,
+            action_space=gym.spaces.Box(-1, 1, (2,)),
+            model_config={"n_agents": 2},
+        )

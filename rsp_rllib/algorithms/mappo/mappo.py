@@ -17,14 +17,9 @@ from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.utils.annotations import override
 
-from rsp_rllib import constants as C
-from rsp_rllib.algorithms.rsp_options import RSPOptions
+from rsp_rllib.algorithms.marl_config import MARLConfigMixin
+from rsp_rllib.algorithms.wiring import EnvToModuleFactory, LearnerFactory
 from rsp_rllib.callbacks import RSPMetricsCallback
-from rsp_rllib.algorithms.wiring import (
-    EnvToModuleFactory,
-    LearnerFactory,
-    resolve_agent_ids,
-)
 from rsp_rllib.rl_modules import (
     IndividualPolicyModule,
     RSPPolicyModule,
@@ -35,12 +30,7 @@ from rsp_rllib.rl_modules import (
 SHARING_MODES = ("shared", "none", "rsp")
 
 
-def map_to_shared(agent_id: Any, episode: Any = None, **kwargs: Any) -> str:
-    """policy_mapping_fn: every agent uses the one shared module."""
-    return C.SHARED_MODULE_ID
-
-
-class MAPPOConfig(PPOConfig):
+class MAPPOConfig(MARLConfigMixin, PPOConfig):
     """PPOConfig for cooperative multi-agent tasks with one shared policy module.
 
     Defaults follow MAPPO's small-task settings (Yu et al. 2022) rather than
@@ -52,7 +42,6 @@ class MAPPOConfig(PPOConfig):
         >>> config = (
         ...     MAPPOConfig()
         ...     .task("builtin/distinct_roles")
-        ...     .sharing("shared", agent_id_onehot=True)
         ...     .rsp(beta=0.01)
         ... )
         >>> algo = config.build_algo()
@@ -74,38 +63,18 @@ class MAPPOConfig(PPOConfig):
         self.num_env_runners = 0
         self.num_envs_per_env_runner = 8
         self.rollout_fragment_length = 25
-        self.multi_agent(policies={C.SHARED_MODULE_ID}, policy_mapping_fn=map_to_shared)
         self.callbacks(RSPMetricsCallback)
+        self._init_marl()
         # MARL settings (set through the builder methods below).
         self.sharing_mode = "shared"
         self.agent_id_onehot = True
         self.centralized_critic = True
         self.hidden = [64, 64]
-        self.agent_ids: list[Any] | None = None
-        self.task_name: str | None = None
+
+    def _needs_state(self) -> bool:
+        return self.centralized_critic
 
     # -- builder methods --------------------------------------------------------
-    def task(
-        self,
-        name: str,
-        env_config: dict[str, Any] | None = None,
-    ) -> MAPPOConfig:
-        """Train on a registered task ("family/task") or a "pkg.module:factory" path."""
-        from rsp_rllib.envs import RSPMultiAgentEnv, resolve_env
-
-        resolve_env(name)  # Raises a clear error for an unknown task now.
-        self.task_name = name
-        self._task_env_config = dict(env_config or {})
-        self.environment(env=RSPMultiAgentEnv, env_config=self._wrapper_config())
-        return self
-
-    def _wrapper_config(self) -> dict[str, Any]:
-        return {
-            "env": self.task_name,
-            "env_config": getattr(self, "_task_env_config", {}),
-            "with_state": self.centralized_critic,
-        }
-
     def sharing(
         self,
         mode: str = NotProvided,
@@ -131,9 +100,11 @@ class MAPPOConfig(PPOConfig):
                 raise ValueError(
                     f"sharing mode must be one of {SHARING_MODES}, got {mode!r}"
                 )
-            self.sharing_mode = mode
+            if mode == "rsp" and self.rsp_options is None:
+                self._rsp_update()
             if mode != "rsp":
-                self.learner_config_dict.pop(C.RSP_LEARNER_CONFIG_KEY, None)
+                self._rsp_disable()
+            self.sharing_mode = mode
         if agent_id_onehot is not NotProvided:
             self.agent_id_onehot = bool(agent_id_onehot)
         if centralized_critic is not NotProvided:
@@ -161,28 +132,24 @@ class MAPPOConfig(PPOConfig):
         tau_window: int = NotProvided,
         gate_hidden: list[int] = NotProvided,
     ) -> MAPPOConfig:
-        """Revise the shared policy with RSP (see ``RSPOptions`` for each option)."""
+        """Revise the shared policy with RSP (see ``RSPOptions`` for each option).
+
+        ``enabled=False`` goes back to the plain shared policy.
+        """
         if not enabled:
             return self.sharing("shared")
-        given = {
-            k: v
-            for k, v in dict(
-                beta=beta, gate=gate, tau=tau, gamma=gamma, share_trunk=share_trunk,
-                shared_agent_id=shared_agent_id, tau_window=tau_window,
-                gate_hidden=gate_hidden,
-            ).items()
-            if v is not NotProvided
-        }
-        current = self.rsp_options or RSPOptions()
-        options = current.replace(**given)
+        self._rsp_update(
+            beta=beta,
+            gate=gate,
+            tau=tau,
+            gamma=gamma,
+            share_trunk=share_trunk,
+            shared_agent_id=shared_agent_id,
+            tau_window=tau_window,
+            gate_hidden=gate_hidden,
+        )
         self.sharing_mode = "rsp"
-        self.learner_config_dict[C.RSP_LEARNER_CONFIG_KEY] = options.to_dict()
         return self
-
-    @property
-    def rsp_options(self) -> RSPOptions | None:
-        """The RSP options in force (None unless sharing mode is "rsp")."""
-        return RSPOptions.from_algorithm_config(self)
 
     # -- validation -------------------------------------------------------------
     @override(PPOConfig)
@@ -190,31 +157,15 @@ class MAPPOConfig(PPOConfig):
         super().validate()
         if self.sharing_mode not in SHARING_MODES:
             raise ValueError(
-                f"sharing mode must be one of {SHARING_MODES}, got {self.sharing_mode!r}"
+                f"sharing mode must be one of {SHARING_MODES}, got "
+                f"{self.sharing_mode!r}"
             )
-        if self.sharing_mode == "rsp" and self.rsp_options is None:
-            raise ValueError("sharing mode 'rsp' needs options: call .rsp(...)")
-        if set(self.policies) != {C.SHARED_MODULE_ID}:
+        if (self.sharing_mode == "rsp") != (self.rsp_options is not None):
             raise ValueError(
-                f"MAPPOConfig maps all agents to one module {C.SHARED_MODULE_ID!r}; "
-                f"got policies {sorted(self.policies)}"
+                f"sharing mode {self.sharing_mode!r} and RSP options "
+                f"{self.rsp_options} disagree: use .rsp(...) / .rsp(enabled=False)"
             )
-        ids = self.get_agent_ids()
-        if self.env is not None and self.agent_ids is not None:
-            env_ids = resolve_agent_ids(self)
-            if list(env_ids) != list(ids):
-                raise ValueError(
-                    f"agent_ids {ids} (n_agents={len(ids)}) do not match the env's "
-                    f"possible_agents {env_ids} (n_agents={len(env_ids)})"
-                )
-
-    def get_agent_ids(self) -> list[Any]:
-        """Ordered agent ids: given ones, else the env's ``possible_agents``."""
-        if self.agent_ids is None:
-            if self.env is None:
-                raise ValueError("no env set: call .task(name) or .environment(env)")
-            self.agent_ids = resolve_agent_ids(self)
-        return list(self.agent_ids)
+        self._validate_marl()
 
     # -- what the algorithm is built from --------------------------------------
     def module_class_and_config(self) -> tuple[type, dict[str, Any]]:
@@ -247,7 +198,9 @@ class MAPPOConfig(PPOConfig):
     def build_env_to_module_connector(self, env=None, spaces=None, device=None):
         user = self._env_to_module_connector
         try:
-            self._env_to_module_connector = EnvToModuleFactory(self.get_agent_ids(), user)
+            self._env_to_module_connector = EnvToModuleFactory(
+                self.get_agent_ids(), user
+            )
             return super().build_env_to_module_connector(env, spaces, device)
         finally:
             self._env_to_module_connector = user

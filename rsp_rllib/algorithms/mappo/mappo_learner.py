@@ -80,7 +80,9 @@ class RSPPPOTorchLearner(PPOTorchLearner):
         with torch.no_grad():
             w = torch.ones_like(gate) if mask is None else mask.to(gate.dtype)
             idx = batch[C.AGENT_INDEX].long()
-            sums = torch.zeros(n_agents, device=gate.device).index_add_(0, idx, gate * w)
+            sums = torch.zeros(n_agents, device=gate.device).index_add_(
+                0, idx, gate * w
+            )
             counts = torch.zeros(n_agents, device=gate.device).index_add_(0, idx, w)
             per_agent = sums / counts.clamp(min=1)
             total = w.sum().clamp(min=1)

@@ -1,0 +1,89 @@
+"""What every config of this package adds to RLlib's: tasks, agents, RSP options."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ray.rllib.algorithms.algorithm_config import NotProvided
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.rsp_options import RSPOptions
+from rsp_rllib.algorithms.wiring import resolve_agent_ids
+
+
+def map_to_shared(agent_id: Any, episode: Any = None, **kwargs: Any) -> str:
+    """policy_mapping_fn: every agent uses the one shared module."""
+    return C.SHARED_MODULE_ID
+
+
+class MARLConfigMixin:
+    """Mixin for an ``AlgorithmConfig`` subclass: ``.task()``, agent ids, ``.rsp()``.
+
+    The RSP options live in ``learner_config_dict["rsp"]`` (one place, read by the
+    learners, the module spec and the connectors). Subclasses call
+    ``_init_marl()`` in ``__init__`` and ``_validate_marl()`` in ``validate()``.
+    """
+
+    def _init_marl(self) -> None:
+        self.agent_ids: list[Any] | None = None
+        self.task_name: str | None = None
+        self._task_env_config: dict[str, Any] = {}
+        self.multi_agent(policies={C.SHARED_MODULE_ID}, policy_mapping_fn=map_to_shared)
+
+    #: Whether the env wrapper must provide the global state (centralized critic,
+    #: mixer). Subclasses may turn it into a setting.
+    def _needs_state(self) -> bool:
+        return True
+
+    def task(self, name: str, env_config: dict[str, Any] | None = None):
+        """Train on a registered task ("family/task") or a "pkg.module:factory" path."""
+        from rsp_rllib.envs import RSPMultiAgentEnv, resolve_env
+
+        resolve_env(name)  # Raises a clear error for an unknown task now.
+        self.task_name = name
+        self._task_env_config = dict(env_config or {})
+        self.agent_ids = None
+        self.environment(env=RSPMultiAgentEnv, env_config=self._wrapper_config())
+        return self
+
+    def _wrapper_config(self) -> dict[str, Any]:
+        return {
+            "env": self.task_name,
+            "env_config": self._task_env_config,
+            "with_state": self._needs_state(),
+        }
+
+    def _rsp_update(self, **given: Any) -> None:
+        given = {k: v for k, v in given.items() if v is not NotProvided}
+        options = (self.rsp_options or RSPOptions()).replace(**given)
+        self.learner_config_dict[C.RSP_LEARNER_CONFIG_KEY] = options.to_dict()
+
+    def _rsp_disable(self) -> None:
+        self.learner_config_dict.pop(C.RSP_LEARNER_CONFIG_KEY, None)
+
+    @property
+    def rsp_options(self) -> RSPOptions | None:
+        """The RSP options in force (None when RSP is off)."""
+        return RSPOptions.from_algorithm_config(self)
+
+    def get_agent_ids(self) -> list[Any]:
+        """Ordered agent ids: given ones, else the env's ``possible_agents``."""
+        if self.agent_ids is None:
+            if self.env is None:
+                raise ValueError("no env set: call .task(name) or .environment(env)")
+            self.agent_ids = resolve_agent_ids(self)
+        return list(self.agent_ids)
+
+    def _validate_marl(self) -> None:
+        if set(self.policies) != {C.SHARED_MODULE_ID}:
+            raise ValueError(
+                f"{type(self).__name__} maps all agents to one module "
+                f"{C.SHARED_MODULE_ID!r}; got policies {sorted(self.policies)}"
+            )
+        ids = self.get_agent_ids()
+        env_ids = resolve_agent_ids(self)
+        if list(env_ids) != list(ids):
+            raise ValueError(
+                f"agent_ids {ids} (n_agents={len(ids)}) do not match the env's "
+                f"possible_agents {env_ids} (n_agents={len(env_ids)})"
+            )
