@@ -62,7 +62,7 @@ def enable_rsp(
     (module_id,) = list(config.policies)
     env_ids = resolve_agent_ids(config)
     ids = list(agent_ids) if agent_ids is not None else env_ids
-    if ids != env_ids:
+    if set(ids) != set(env_ids) or len(ids) != len(env_ids):
         raise ValueError(
             f"agent_ids {ids} (n_agents={len(ids)}) do not match the env's "
             f"possible_agents {env_ids} (n_agents={len(env_ids)})"

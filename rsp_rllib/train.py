@@ -55,6 +55,21 @@ def _num(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
+#: Greedy test episodes per evaluation (the paper's protocol).
+EVAL_EPISODES = 32
+
+
+def eval_metrics(result: dict[str, Any]) -> dict[str, float | None]:
+    """Greedy-evaluation metrics of a result (all None if it has no evaluation)."""
+    er = (result.get("evaluation") or {}).get("env_runners") or {}
+    return {
+        "eval_episode_return_mean": _num(er.get(C.TEAM_RETURN_MEAN)),
+        "eval_rsa_mean": _num(er.get(C.RSA_EPISODE_MEAN)),
+        "eval_win_rate": _num(er.get(C.WIN_RATE)),
+        "eval_num_episodes": _num(er.get("num_episodes")),
+    }
+
+
 def flatten_result(result: dict[str, Any]) -> dict[str, float | None]:
     """The per-iteration metrics this project reports, from ``algo.train()``."""
     er = result.get("env_runners", {})
@@ -68,6 +83,7 @@ def flatten_result(result: dict[str, Any]) -> dict[str, float | None]:
         "obs_similarity_mean": _num(er.get(C.OBS_SIM_MEAN)),
         "win_rate": _num(er.get(C.WIN_RATE)),
         "num_episodes": _num(er.get("num_episodes")),
+        **eval_metrics(result),
     }
     for module_id, stats in (result.get("learners") or {}).items():
         if module_id.startswith("__") or not isinstance(stats, dict):
@@ -107,9 +123,15 @@ def run_training(
     env_config: dict[str, Any] | None = None,
     num_env_runners: int = 0,
     num_envs_per_env_runner: int | None = None,
+    eval_every_steps: int | None = 20_000,
     verbose: bool = True,
 ) -> dict[str, Any]:
     """Trains ``algo`` on ``env`` for at least ``steps`` env steps.
+
+    Every ``eval_every_steps`` env steps (and once at the end) the policy plays
+    ``EVAL_EPISODES`` greedy episodes (no exploration) on a separate env runner;
+    those are reported as ``eval_*`` next to the training metrics. ``None``
+    disables evaluation.
 
     Writes ``out/progress.parquet`` (one row per iteration, rewritten atomically
     after each one, so an interrupted run keeps what it did) and
@@ -126,6 +148,17 @@ def run_training(
     config.env_runners(num_env_runners=num_env_runners)
     if num_envs_per_env_runner is not None:
         config.env_runners(num_envs_per_env_runner=num_envs_per_env_runner)
+    if eval_every_steps is not None:
+        if eval_every_steps < 1:
+            raise ValueError(f"eval_every_steps must be >= 1, got {eval_every_steps}")
+        per_iter = max(1, int(config.train_batch_size_per_learner))
+        config.evaluation(
+            evaluation_interval=max(1, round(eval_every_steps / per_iter)),
+            evaluation_duration=EVAL_EPISODES,
+            evaluation_duration_unit="episodes",
+            evaluation_num_env_runners=0,
+            evaluation_config={"explore": False},
+        )
     out_dir = Path(out) if out is not None else None
     options = config.rsp_options
     eff_beta = None if options is None else options.beta
@@ -162,6 +195,11 @@ def run_training(
             i += 1
             if done >= steps:
                 break
+        if eval_every_steps is not None and rows[-1]["eval_num_episodes"] is None:
+            rows[-1].update(eval_metrics({"evaluation": algorithm.evaluate()}))
+            if out_dir is not None:
+                atomic_write_parquet(_frame(rows, algo, variant, env, seed, eff_beta),
+                                     out_dir / "progress.parquet")
     finally:
         algorithm.stop()
 
@@ -179,6 +217,9 @@ def run_training(
         "episode_return_mean": last["episode_return_mean"],
         "rsa_mean": last["rsa_mean"],
         "win_rate": last["win_rate"],
+        "eval_return_mean": last.get("eval_episode_return_mean"),
+        "eval_rsa_mean": last.get("eval_rsa_mean"),
+        "eval_win_rate": last.get("eval_win_rate"),
         "env_steps_per_s": (last["env_steps"] or 0) / train_time,
         "train_time_s": train_time,
         "num_env_runners": num_env_runners,

@@ -82,7 +82,7 @@ class MARLConfigMixin:
             )
         ids = self.get_agent_ids()
         env_ids = resolve_agent_ids(self)
-        if list(env_ids) != list(ids):
+        if set(env_ids) != set(ids) or len(env_ids) != len(ids):
             raise ValueError(
                 f"agent_ids {ids} (n_agents={len(ids)}) do not match the env's "
                 f"possible_agents {env_ids} (n_agents={len(env_ids)})"

@@ -1,0 +1,109 @@
+"""enable_rsp on a user's own PettingZoo env and PPOConfig (nothing from our envs)."""
+
+import functools
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from pettingzoo import ParallelEnv
+from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+from ray.tune.registry import register_env
+
+import rsp_rllib
+from rsp_rllib import constants as C
+
+
+class OddOneOut(ParallelEnv):
+    """A user's env: 2 agents see the same noisy bit; agent i is paid for action i."""
+
+    metadata = {"name": "odd_one_out_v0"}
+
+    def __init__(self, episode_len: int = 10):
+        self.possible_agents = ["left", "right"]
+        self.episode_len = episode_len
+        self._rng = np.random.default_rng()
+
+    @functools.cache  # noqa: B019 - spaces are constant per env
+    def observation_space(self, agent):
+        return gym.spaces.Box(-2.0, 2.0, (3,), np.float32)
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent):
+        return gym.spaces.Discrete(2)
+
+    def _obs(self):
+        base = self._rng.normal(size=3).astype(np.float32) * 0.1
+        return {a: base.copy() for a in self.agents}
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.agents = list(self.possible_agents)
+        self._t = 0
+        return self._obs(), {a: {} for a in self.agents}
+
+    def step(self, actions):
+        self._t += 1
+        r = float(actions["left"] == 0) + float(actions["right"] == 1)
+        done = self._t >= self.episode_len
+        out = (
+            self._obs(),
+            {a: r / 2 for a in self.agents},
+            {a: False for a in self.agents},
+            {a: done for a in self.agents},
+            {a: {} for a in self.agents},
+        )
+        if done:
+            self.agents = []
+        return out
+
+
+register_env("odd_one_out", lambda cfg: ParallelPettingZooEnv(OddOneOut(**cfg)))
+
+
+def user_config() -> PPOConfig:
+    return (
+        PPOConfig()
+        .environment("odd_one_out", env_config={"episode_len": 10})
+        .multi_agent(policies={"p"}, policy_mapping_fn=lambda aid, ep, **kw: "p")
+        .training(train_batch_size_per_learner=400, minibatch_size=200, num_epochs=2)
+        .rl_module(model_config={"fcnet_hiddens": [32, 32]})
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=2)
+        .debugging(seed=0)
+    )
+
+
+def test_enable_rsp_revises_a_foreign_config_and_trains(ray_start):
+    base = user_config()
+    config = rsp_rllib.enable_rsp(base, beta=0.05, tau=0.1, gamma=0.2)
+    assert base.learner_config_dict == {}  # The user's config is untouched.
+    algo = config.build_algo()
+    try:
+        module = algo.get_module("p")
+        assert isinstance(module, rsp_rllib.RSPPolicyModule)
+        assert module.cfg["hidden"] == [32, 32]  # Same widths as the user asked for.
+        result = algo.train()
+    finally:
+        algo.stop()
+    learner = result["learners"]["p"]
+    assert C.PREF_LOSS in learner and C.GATE_MEAN_AGENT.format(1) in learner
+    assert learner[C.PREF_TAU_MEAN] == pytest.approx(0.1)
+
+
+def test_enable_rsp_bad_inputs():
+    with pytest.raises(ValueError, match="RSP beta must be >= 0, got -1"):
+        rsp_rllib.enable_rsp(user_config(), beta=-1)
+    with pytest.raises(TypeError, match="unknown RSP option"):
+        rsp_rllib.enable_rsp(user_config(), btea=0.1)
+    two = user_config().multi_agent(
+        policies={"a", "b"}, policy_mapping_fn=lambda aid, ep, **kw: "a"
+    )
+    with pytest.raises(ValueError, match="single policy"):
+        rsp_rllib.enable_rsp(two)
+    with pytest.raises(ValueError, match="multi-agent config"):
+        rsp_rllib.enable_rsp(PPOConfig().environment("CartPole-v1"))
+    with pytest.raises(ValueError, match=r"n_agents=3\) do not match"):
+        rsp_rllib.enable_rsp(user_config(), agent_ids=["left", "right", "middle"])
+    with pytest.raises(TypeError, match="needs a PPOConfig"):
+        rsp_rllib.enable_rsp(object())
