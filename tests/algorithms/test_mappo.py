@@ -114,3 +114,24 @@ def test_seeded_runs_are_reproducible(ray_start):
     assert r1 == r2
     for k in w1:
         np.testing.assert_array_equal(w1[k].numpy(), w2[k].numpy())
+
+
+def test_metrics_visible_in_tune_results(ray_start, tmp_path):
+    from ray import tune
+
+    config = small(MAPPOConfig().task("builtin/same_action").rsp())
+    tuner = tune.Tuner(
+        MAPPO,
+        param_space=config,
+        run_config=tune.RunConfig(
+            stop={"training_iteration": 1}, storage_path=str(tmp_path), verbose=0
+        ),
+    )
+    df = tuner.fit().get_dataframe()
+    for col in (
+        f"env_runners/{C.RSA_EPISODE_MEAN}",
+        f"env_runners/{C.OBS_SIM_MEAN}",
+        f"env_runners/{C.TEAM_RETURN_MEAN}",
+        f"learners/{C.SHARED_MODULE_ID}/{C.PREF_LOSS}",
+    ):
+        assert col in df.columns, col

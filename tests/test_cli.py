@@ -1,0 +1,132 @@
+"""The `rsp-rllib` command, end to end, as a user runs it."""
+
+import json
+import subprocess
+import sys
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import pandas as pd
+
+from rsp_rllib.cli import main, parse_env_config
+from rsp_rllib.envs import SameActionEnv
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def tiny_env(env_config):
+    """A factory reachable by import path (tests.test_cli:tiny_env)."""
+    return SameActionEnv(n_agents=2, episode_len=5, **env_config)
+
+
+def run_cli(*args, timeout=300):
+    return subprocess.run(
+        [sys.executable, "-m", "rsp_rllib.cli", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def test_console_script_is_declared():
+    (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "rsp-rllib"]
+    assert ep.value == "rsp_rllib.cli:main"
+
+
+def test_list_tasks_and_algos(capsys):
+    assert main(["list-tasks"]) == 0
+    out = capsys.readouterr().out
+    for name in ("builtin/same_action", "builtin/distinct_roles", "mpe/simple_spread"):
+        assert name in out
+    assert main(["list-algos"]) == 0
+    out = capsys.readouterr().out
+    for name in (
+        "mappo",
+        "mappo-noid",
+        "mappo-noshare",
+        "mappo-rsp",
+        "mappo-rsp-nopref",
+        "mappo-rsp-nogate",
+    ):
+        assert name in out
+
+
+def test_parse_env_config():
+    assert parse_env_config(["n_agents=4", "noise=0.5", "name=x", "flag=True"]) == {
+        "n_agents": 4,
+        "noise": 0.5,
+        "name": "x",
+        "flag": True,
+    }
+
+
+def test_train_writes_progress_and_summary(tmp_path):
+    out = tmp_path / "run"
+    proc = run_cli(
+        "train",
+        "--algo",
+        "mappo-rsp",
+        "--env",
+        "builtin/same_action",
+        "--steps",
+        "3000",
+        "--seed",
+        "1",
+        "--out",
+        str(out),
+        "--beta",
+        "0.05",
+        "--env-config",
+        "episode_len=10",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("iter ") >= 2  # One progress line per iteration.
+    summary = json.loads((out / "summary.json").read_text())
+    for key in (
+        "algo",
+        "env",
+        "seed",
+        "env_steps",
+        "episode_return_mean",
+        "rsa_mean",
+        "win_rate",
+        "env_steps_per_s",
+        "eval_return_mean",
+        "eval_rsa_mean",
+    ):
+        assert key in summary, key
+    assert summary["algo"] == "mappo-rsp" and summary["seed"] == 1
+    assert summary["beta"] == 0.05 and summary["win_rate"] is None
+    assert summary["env_steps"] >= 3000 and summary["env_steps_per_s"] > 0
+    df = pd.read_parquet(out / "progress.parquet")
+    assert len(df) == summary["iterations"]
+    assert df["env_steps"].is_monotonic_increasing
+    assert (df["episode_len_mean"] == 10).all()
+    assert {
+        "rsa_mean",
+        "obs_similarity_mean",
+        "rsp_pref_loss",
+        "rsp_gate_mean_agent_2",
+        "eval_episode_return_mean",
+    } <= set(df.columns)
+
+
+def test_train_by_import_path(tmp_path):
+    proc = run_cli(
+        "train",
+        "--algo",
+        "mappo",
+        "--env",
+        "tests.test_cli:tiny_env",
+        "--steps",
+        "500",
+        "--out",
+        str(tmp_path),
+        "--quiet",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["env"] == "tests.test_cli:tiny_env"
+    assert "iter " not in proc.stdout
