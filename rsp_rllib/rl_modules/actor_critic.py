@@ -30,7 +30,6 @@ from typing import Any
 
 import gymnasium as gym
 import torch
-import torch.nn.functional as F
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis.value_function_api import ValueFunctionAPI
 from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
@@ -123,6 +122,7 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
                     f"positive int, got {n_agents!r}"
                 )
         self.n_agents = n_agents
+        self._eye: torch.Tensor | None = None
 
         if cfg["critic_input"] not in _CRITIC_INPUTS:
             raise ValueError(
@@ -173,7 +173,12 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
         return idx
 
     def _one_hot(self, agent_index: torch.Tensor) -> torch.Tensor:
-        return F.one_hot(agent_index, self.n_agents).to(torch.float32)
+        # Indexing an identity matrix is several times faster than F.one_hot on
+        # the small batches of the sampling loop.
+        eye = self._eye
+        if eye is None or eye.device != agent_index.device:
+            eye = self._eye = torch.eye(self.n_agents, device=agent_index.device)
+        return eye[agent_index]
 
     def _logits(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, Any]]:
         logits, extra = self._policy_logits(self._obs(batch), self._agent_index(batch))

@@ -36,7 +36,8 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
     Defaults follow MAPPO's small-task settings (Yu et al. 2022) rather than
     RLlib's single-agent PPO defaults: lr 5e-4, gamma 0.99, GAE lambda 0.95, clip
     0.2, 5 epochs, 2 minibatches, entropy 0.01, no KL term, grad clip 10, 64x64 tanh
-    networks, a centralized critic on the global state, 8 vectorized envs per runner.
+    networks, a centralized critic on the global state, 16 vectorized envs per
+    runner (measured fastest here with 0 remote runners).
 
     Example:
         >>> config = (
@@ -61,7 +62,7 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         self.vf_clip_param = float("inf")
         self.grad_clip = 10.0
         self.num_env_runners = 0
-        self.num_envs_per_env_runner = 8
+        self.num_envs_per_env_runner = 16
         self.rollout_fragment_length = 25
         self.callbacks(RSPMetricsCallback)
         self._init_marl()

@@ -1,0 +1,88 @@
+"""`make demo`: plain sharing vs sharing + ID vs RSP on the two built-in tasks.
+
+Trains each algorithm for a few tens of thousands of env steps (a couple of
+minutes in all on 2 cores), with a progress line per iteration, then prints a
+comparison table (train return, greedy-eval return, RSA) and writes a plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pandas as pd
+
+TASKS = ("builtin/distinct_roles", "builtin/same_action")
+ALGOS = ("mappo-noid", "mappo", "mappo-rsp")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--out", default="demo_out")
+    p.add_argument("--steps", type=int, default=30_000)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+
+    import ray
+    import torch
+
+    from rsp_rllib.envs import get_task
+    from rsp_rllib.report import load_runs, plot_curves
+    from rsp_rllib.train import run_training
+
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    summaries, dirs = [], []
+    try:
+        for task in TASKS:
+            for algo in ALGOS:
+                run_dir = out / task.replace("/", "__") / algo
+                print(
+                    f"\n=== {algo} on {task} ({args.steps} env steps) ===", flush=True
+                )
+                summaries.append(
+                    run_training(
+                        algo=algo,
+                        env=task,
+                        steps=args.steps,
+                        seed=args.seed,
+                        out=run_dir,
+                        eval_every_steps=args.steps,
+                    )
+                )
+                dirs.append(run_dir)
+    finally:
+        ray.shutdown()
+
+    df = pd.DataFrame(summaries)
+    df["ideal_return"] = [get_task(t).ideal_return for t in df["env"]]
+    df["ideal_rsa"] = [get_task(t).ideal_rsa for t in df["env"]]
+    table = df[
+        [
+            "env",
+            "algo",
+            "episode_return_mean",
+            "eval_return_mean",
+            "ideal_return",
+            "rsa_mean",
+            "eval_rsa_mean",
+            "ideal_rsa",
+            "env_steps_per_s",
+        ]
+    ]
+    print("\n" + table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    (out / "summary.md").write_text(table.to_markdown(index=False, floatfmt=".3f"))
+    (out / "summary.json").write_text(json.dumps(summaries, indent=2))
+    png = plot_curves(
+        load_runs(dirs),
+        out / "curves.png",
+        title="MAPPO: plain sharing vs sharing+ID vs RSP",
+    )
+    print(f"\nwrote {out / 'summary.md'} and {png}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
