@@ -198,8 +198,10 @@ def run_training(
         if eval_every_steps is not None and rows[-1]["eval_num_episodes"] is None:
             rows[-1].update(eval_metrics({"evaluation": algorithm.evaluate()}))
             if out_dir is not None:
-                atomic_write_parquet(_frame(rows, algo, variant, env, seed, eff_beta),
-                                     out_dir / "progress.parquet")
+                atomic_write_parquet(
+                    _frame(rows, algo, variant, env, seed, eff_beta),
+                    out_dir / "progress.parquet",
+                )
     finally:
         algorithm.stop()
 
