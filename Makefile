@@ -26,18 +26,18 @@ test-slow: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/pytest -q -m slow
 
 lint: $(STAMP)
-	$(BIN)/ruff check rsp_rllib tests tuned_examples benchmarks
-	$(BIN)/ruff format --check rsp_rllib tests tuned_examples benchmarks
+	$(BIN)/ruff check rsp_rllib tests tuned_examples tune_sweeps
+	$(BIN)/ruff format --check rsp_rllib tests tuned_examples tune_sweeps
 
 format: $(STAMP)
-	$(BIN)/ruff format rsp_rllib tests tuned_examples benchmarks
-	$(BIN)/ruff check --fix rsp_rllib tests tuned_examples benchmarks
+	$(BIN)/ruff format rsp_rllib tests tuned_examples tune_sweeps
+	$(BIN)/ruff check --fix rsp_rllib tests tuned_examples tune_sweeps
 
 demo: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.demo --out demo_out
 
 bench: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m benchmarks.bench --out $(BENCH_OUT)
+	OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.bench --out $(BENCH_OUT)
 
 clean:
 	rm -rf $(VENV) demo_out .pytest_cache .ruff_cache *.egg-info

@@ -32,7 +32,10 @@ def _agent_arrays(
             sa = ch.agent_episodes.get(aid)
             if sa is None or len(sa) == 0:
                 continue
-            n = len(sa)
+            # With a local env runner, PPO's learner pipeline appends one artificial
+            # timestep in place to the chunks RLlib keeps for metrics
+            # (AddOneTsToEpisodesAndTruncate): count env steps of the chunk only.
+            n = min(len(sa), len(ch))
             a_parts.append(np.asarray(sa.get_actions(slice(0, n))).reshape(n))
             o_parts.append(
                 raw_observations(sa.get_observations(slice(0, n))).reshape(n, -1)

@@ -1,11 +1,19 @@
 """Plain torch building blocks (no Ray imports): MLPs, per-agent layers, the gate."""
 
 from rsp_rllib.nn.gating import GateNetwork, mix_outputs
-from rsp_rllib.nn.layers import MLP, PerAgentLinear, PerAgentMLP
+from rsp_rllib.nn.layers import (
+    MLP,
+    AgentEmbedding,
+    PerAgentLinear,
+    PerAgentMLP,
+    SplitLinear,
+)
 from rsp_rllib.nn.smooth_step import smooth_step
 
 __all__ = [
     "MLP",
+    "AgentEmbedding",
+    "SplitLinear",
     "GateNetwork",
     "PerAgentLinear",
     "PerAgentMLP",

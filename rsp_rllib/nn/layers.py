@@ -9,7 +9,8 @@ import torch
 from torch import nn
 
 
-def _activation(name: str) -> type[nn.Module]:
+def activation_class(name: str) -> type[nn.Module]:
+    """The torch activation module class for "relu", "tanh" or "silu"."""
     table = {"relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
     if name not in table:
         raise ValueError(
@@ -41,7 +42,7 @@ class MLP(nn.Sequential):
     ) -> None:
         if in_dim <= 0:
             raise ValueError(f"MLP: in_dim must be > 0, got {in_dim}")
-        act = _activation(activation)
+        act = activation_class(activation)
         layers: list[nn.Module] = []
         last = in_dim
         for width in hidden:
@@ -60,6 +61,48 @@ class MLP(nn.Sequential):
             raise ValueError("MLP: needs at least one hidden layer or an out_dim")
         super().__init__(*layers)
         self.out_dim = last
+
+
+class SplitLinear(nn.Module):
+    """Several linear layers that read the same input, computed as one matmul.
+
+    On the small batches of a sampling loop the cost of a layer is mostly the call,
+    not the arithmetic, so reading the observation once for the shared trunk, the
+    individual trunk and the gate saves two thirds of those calls.
+
+    Args:
+        in_dim: Input features.
+        out_dims: Output width of each layer.
+        gain: Orthogonal init gain (applied per block).
+    """
+
+    def __init__(self, in_dim: int, out_dims: Sequence[int], *, gain: float) -> None:
+        super().__init__()
+        if not out_dims or any(d < 1 for d in out_dims):
+            raise ValueError(f"SplitLinear: out_dims must be positive, got {out_dims}")
+        self.out_dims = [int(d) for d in out_dims]
+        self.linear = nn.Linear(in_dim, sum(self.out_dims))
+        with torch.no_grad():
+            for block in self.linear.weight.split(self.out_dims, 0):
+                nn.init.orthogonal_(block, gain=gain)
+            nn.init.zeros_(self.linear.bias)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Args: x ``[B, in]``. Returns one ``[B, out_dims[i]]`` tensor per layer."""
+        return self.linear(x).split(self.out_dims, -1)
+
+
+class AgentEmbedding(nn.Embedding):
+    """The agent-ID one-hot's contribution to a first layer, as a table lookup.
+
+    ``Linear(concat(x, one_hot(a)))`` equals ``Linear_x(x) + E[a]``; the lookup
+    avoids building the one-hot and a wider matmul.
+    """
+
+    def __init__(self, n_agents: int, dim: int) -> None:
+        super().__init__(n_agents, dim)
+        with torch.no_grad():
+            nn.init.orthogonal_(self.weight, gain=math.sqrt(2.0))
 
 
 class PerAgentLinear(nn.Module):
@@ -117,7 +160,7 @@ class PerAgentMLP(nn.Module):
         if n_agents < 1:
             raise ValueError(f"PerAgentMLP: n_agents must be >= 1, got {n_agents}")
         self.n_agents = n_agents
-        act = _activation(activation)
+        act = activation_class(activation)
         layers: list[nn.Module] = []
         last = in_dim
         for width in hidden:

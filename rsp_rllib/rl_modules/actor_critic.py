@@ -26,6 +26,7 @@ and for RSP ``gate`` ("learned" | "none"), ``gate_hidden`` ([32]),
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -38,7 +39,14 @@ from ray.rllib.core.rl_module.torch import TorchRLModule
 from ray.rllib.utils.annotations import override
 
 from rsp_rllib import constants as C
-from rsp_rllib.nn import MLP, GateNetwork, PerAgentMLP, mix_outputs
+from rsp_rllib.nn import (
+    MLP,
+    AgentEmbedding,
+    PerAgentMLP,
+    SplitLinear,
+    mix_outputs,
+)
+from rsp_rllib.nn.layers import activation_class
 
 _DEFAULTS: dict[str, Any] = {
     "hidden": None,  # None: RLlib's ``fcnet_hiddens`` if given, else [64, 64].
@@ -122,7 +130,6 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
                     f"positive int, got {n_agents!r}"
                 )
         self.n_agents = n_agents
-        self._eye: torch.Tensor | None = None
 
         if cfg["critic_input"] not in _CRITIC_INPUTS:
             raise ValueError(
@@ -172,14 +179,6 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
         idx = batch[C.AGENT_INDEX].long()
         return idx
 
-    def _one_hot(self, agent_index: torch.Tensor) -> torch.Tensor:
-        # Indexing an identity matrix is several times faster than F.one_hot on
-        # the small batches of the sampling loop.
-        eye = self._eye
-        if eye is None or eye.device != agent_index.device:
-            eye = self._eye = torch.eye(self.n_agents, device=agent_index.device)
-        return eye[agent_index]
-
     def _logits(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, Any]]:
         logits, extra = self._policy_logits(self._obs(batch), self._agent_index(batch))
         if self._has_mask:
@@ -219,22 +218,17 @@ class SharedPolicyModule(MultiAgentActorCriticModule):
 
     def _build_policy(self) -> None:
         cfg = self.cfg
-        in_dim = self.obs_dim + (self.n_agents if cfg["agent_id_onehot"] else 0)
-        self.pi = MLP(
-            in_dim,
+        self.pi = _SharedNet(
+            self.obs_dim,
             cfg["hidden"],
             self.n_actions,
+            n_agents=self.n_agents if cfg["agent_id_onehot"] else 0,
             activation=cfg["activation"],
-            out_gain=0.01,
         )
 
     def _policy_logits(self, obs, agent_index):
-        x = (
-            obs
-            if agent_index is None
-            else torch.cat([obs, self._one_hot(agent_index)], -1)
-        )
-        return self.pi(x), {}
+        (z,) = self.pi.input_layer(obs)
+        return self.pi.finish(z, agent_index), {}
 
 
 class IndividualPolicyModule(MultiAgentActorCriticModule):
@@ -265,8 +259,13 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
     * individual: a trunk shared among the individual networks (or, with
       ``share_trunk=True``, the shared policy's own trunk) and one linear head per
       agent; head a only sees rows of agent a;
-    * g: ``GateNetwork`` on the agent's observation (``gate="learned"``), or no
-      gate and a plain sum (``gate="none"``, the paper's Eq. 7 ablation).
+    * g: the weight network, an MLP on the agent's observation with a sigmoid
+      output (``gate="learned"``), or no gate and a plain sum (``gate="none"``,
+      the paper's Eq. 7 ablation).
+
+    The first layers of the three observation readers run as one matmul
+    (``SplitLinear``) and the agent-ID one-hot enters the shared network as an
+    ``AgentEmbedding``: mathematically the same networks, fewer calls per step.
 
     The train forward pass also returns ``rsp_gate`` ([B]) for the preference loss.
     """
@@ -276,37 +275,99 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
         if cfg["gate"] not in _GATES:
             raise ValueError(f"gate must be one of {_GATES}, got {cfg['gate']!r}")
         act = cfg["activation"]
-        shared_in = self.obs_dim + (self.n_agents if cfg["agent_id_onehot"] else 0)
-        self.shared_trunk = MLP(shared_in, cfg["hidden"], None, activation=act)
-        self.shared_head = MLP(
-            self.shared_trunk.out_dim, [], self.n_actions, activation=act, out_gain=0.01
+        ind_hidden = list(cfg["individual_hidden"] or cfg["hidden"])
+        gate_hidden = list(cfg["gate_hidden"])
+        self.shared = _SharedNet(
+            self.obs_dim,
+            cfg["hidden"],
+            self.n_actions,
+            n_agents=self.n_agents if cfg["agent_id_onehot"] else 0,
+            activation=act,
         )
+        # The first layers of every part that reads the observation (shared trunk,
+        # individual trunk, gate) run as one matmul: see SplitLinear.
+        first = [cfg["hidden"][0]]
+        if not cfg["share_trunk"]:
+            first.append(ind_hidden[0])
+        if cfg["gate"] == "learned":
+            first.append(gate_hidden[0])
+        self.shared.input_layer = SplitLinear(self.obs_dim, first, gain=math.sqrt(2))
+        self.act = self.shared.act
         if cfg["share_trunk"]:
-            self.individual_trunk = None
-            ind_dim = self.shared_trunk.out_dim
+            self.individual_rest = None
+            ind_dim = self.shared.out_dim
         else:
-            hidden = cfg["individual_hidden"] or cfg["hidden"]
-            self.individual_trunk = MLP(self.obs_dim, hidden, None, activation=act)
-            ind_dim = self.individual_trunk.out_dim
+            self.individual_rest = _rest(ind_hidden, act)
+            ind_dim = ind_hidden[-1]
         self.individual_heads = PerAgentMLP(
             ind_dim, [], self.n_actions, n_agents=self.n_agents, out_gain=0.01
         )
-        self.gate = (
-            GateNetwork(self.obs_dim, cfg["gate_hidden"])
-            if cfg["gate"] == "learned"
-            else None
-        )
+        if cfg["gate"] == "learned":
+            # The weight network g(o): MLP(obs) -> sigmoid, first layer fused above.
+            self.gate_rest = MLP(
+                gate_hidden[0], gate_hidden[1:], 1, activation="tanh", out_gain=0.01
+            )
+        else:
+            self.gate_rest = None
+
+    def mixture_parts(
+        self, obs: torch.Tensor, agent_index: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Shared logits ``[B, A]``, individual logits ``[B, A]``, g ``[B]`` or None."""
+        parts = self.shared.input_layer(obs)
+        h_shared = self.shared.trunk(parts[0], agent_index)
+        shared = self.shared.head(h_shared)
+        if self.individual_rest is None:
+            h_ind = h_shared
+        else:
+            h_ind = self.individual_rest(self.act(parts[1]))
+        individual = self.individual_heads(h_ind, agent_index)
+        g = None
+        if self.gate_rest is not None:
+            g = torch.sigmoid(self.gate_rest(torch.tanh(parts[-1]))).squeeze(-1)
+        return shared, individual, g
 
     def _policy_logits(self, obs, agent_index):
-        shared_in = obs
-        if self.cfg["agent_id_onehot"]:
-            shared_in = torch.cat([obs, self._one_hot(agent_index)], -1)
-        h_shared = self.shared_trunk(shared_in)
-        shared = self.shared_head(h_shared)
-        h_ind = (
-            h_shared if self.individual_trunk is None else self.individual_trunk(obs)
-        )
-        individual = self.individual_heads(h_ind, agent_index)
-        g = None if self.gate is None else self.gate(obs)
+        shared, individual, g = self.mixture_parts(obs, agent_index)
         extra = {} if g is None else {C.GATE: g}
         return mix_outputs(shared, individual, g), extra
+
+
+def _rest(hidden: list[int], activation: str) -> torch.nn.Module:
+    """The layers after the first of an MLP trunk (identity for a 1-layer trunk)."""
+    if len(hidden) == 1:
+        return torch.nn.Identity()
+    return MLP(hidden[0], hidden[1:], None, activation=activation)
+
+
+class _SharedNet(torch.nn.Module):
+    """A shared MLP policy whose first layer is split out (for fusing).
+
+    ``finish(z, idx)``: z is the first layer's pre-activation ``[B, h0]``; the
+    agent-ID one-hot (if ``n_agents > 0``) enters as an ``AgentEmbedding``.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        hidden: list[int],
+        n_actions: int,
+        *,
+        n_agents: int,
+        activation: str,
+    ) -> None:
+        super().__init__()
+        self.input_layer = SplitLinear(obs_dim, [hidden[0]], gain=math.sqrt(2))
+        self.agent_embedding = AgentEmbedding(n_agents, hidden[0]) if n_agents else None
+        self.act = activation_class(activation)()
+        self.rest = _rest(hidden, activation)
+        self.head = MLP(hidden[-1], [], n_actions, out_gain=0.01)
+        self.out_dim = hidden[-1]
+
+    def trunk(self, z: torch.Tensor, agent_index: torch.Tensor | None) -> torch.Tensor:
+        if self.agent_embedding is not None:
+            z = z + self.agent_embedding(agent_index)
+        return self.rest(self.act(z))
+
+    def finish(self, z: torch.Tensor, agent_index: torch.Tensor | None) -> torch.Tensor:
+        return self.head(self.trunk(z, agent_index))

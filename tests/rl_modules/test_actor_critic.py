@@ -80,11 +80,7 @@ def test_shapes_values_and_masking(cls, cfg):
 
 
 def _parts(m, b):
-    obs = b[Columns.OBS][C.OBS_KEY]
-    idx = b[C.AGENT_INDEX]
-    shared_in = torch.cat([obs, torch.nn.functional.one_hot(idx, N_AGENTS).float()], -1)
-    shared = m.shared_head(m.shared_trunk(shared_in))
-    individual = m.individual_heads(m.individual_trunk(obs), idx)
+    shared, individual, _ = m.mixture_parts(b[Columns.OBS][C.OBS_KEY], b[C.AGENT_INDEX])
     return shared, individual
 
 
@@ -92,7 +88,7 @@ def _parts(m, b):
 def test_rsp_output_equals_shared_at_g0_and_individual_at_g1(bias, which):
     m = make(RSPPolicyModule, agent_id_onehot=True)
     with torch.no_grad():
-        m.gate.net[-1].bias.fill_(bias)
+        m.gate_rest[-1].bias.fill_(bias)
     b = batch()
     logits = m.forward_train(b)[Columns.ACTION_DIST_INPUTS]
     shared, individual = _parts(m, b)
@@ -116,9 +112,13 @@ def test_preference_loss_gradient_reaches_gate_not_target():
     loss = preference_loss(g, target, N_AGENTS, None)
     loss.backward()
     assert target.grad is None
-    assert any(
-        p.grad is not None and p.grad.abs().sum() > 0 for p in m.gate.parameters()
-    )
+    gate_params = [*m.gate_rest.parameters(), m.shared.input_layer.linear.weight]
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in gate_params)
+    # L_pre only reaches the gate's block of the fused first layer.
+    w_grad = m.shared.input_layer.linear.weight.grad
+    shared_rows, ind_rows, gate_rows = w_grad.split(m.shared.input_layer.out_dims, 0)
+    assert torch.count_nonzero(shared_rows) == 0 and torch.count_nonzero(ind_rows) == 0
+    assert torch.count_nonzero(gate_rows) > 0
     # The policy heads do not depend on L_pre.
     assert all(p.grad is None for p in m.individual_heads.parameters())
     expected = N_AGENTS * (g.detach() - 0.9).abs().mean()

@@ -1,0 +1,232 @@
+"""`make bench`: throughput and learning-quality benchmarks, written to files.
+
+Two parts, both measured in one process so that ratios compare like with like:
+
+1. **Throughput**: every algorithm is built up front; after one warm-up
+   iteration each, the algorithms train in interleaved rounds (A, B, C, A, B, C,
+   ...), so a change of machine load hits all of them alike. Reported: env steps/s
+   per algorithm and the ratio of each RSP variant to its base, with 0 and 1
+   remote env runners, on MPE simple_spread and a built-in task.
+2. **Learning**: return and RSA after a fixed env-step budget for plain sharing,
+   sharing + agent ID, no sharing and RSP on both built-in tasks, several seeds
+   (train metrics of the last iteration and a 32-episode greedy evaluation).
+
+Files (in ``--out``): ``throughput.csv``, ``learning.csv`` (one row per run),
+``learning_progress.parquet`` (every iteration of every run), ``bench.md`` (the
+tables), ``learning_curves.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
+from rsp_rllib.train import atomic_write_bytes, atomic_write_parquet
+
+#: EPyMARL on this machine, MPE simple_spread (from the project brief).
+EPYMARL_STEPS_PER_S = {"qmix": 480.0, "mappo": 360.0}
+
+THROUGHPUT_TASKS = ("mpe/simple_spread", "builtin/distinct_roles")
+LEARNING_TASKS = ("builtin/distinct_roles", "builtin/same_action")
+MAPPO_THROUGHPUT = ("mappo", "mappo-rsp", "mappo-noid", "mappo-noshare")
+MAPPO_LEARNING = ("mappo-noid", "mappo", "mappo-noshare", "mappo-rsp")
+#: Which base each RSP variant's throughput is compared with.
+BASE_OF = {"mappo-rsp": "mappo", "qmix-rsp": "qmix"}
+
+
+def _available(names: tuple[str, ...]) -> list[str]:
+    return [n for n in names if n in ALGORITHMS]
+
+
+def throughput(tasks, algos, runners_list, rounds: int, seed: int) -> pd.DataFrame:
+    """Interleaved env-steps/s of ``algos`` (see the module docstring)."""
+
+    rows = []
+    for task in tasks:
+        for runners in runners_list:
+            built = {}
+            for name in algos:
+                cfg = get_algorithm(name).build(None).task(task).debugging(seed=seed)
+                cfg.env_runners(num_env_runners=runners)
+                algo = cfg.build_algo()
+                algo.train()  # Warm-up: first-iteration costs are not throughput.
+                built[name] = algo
+            steps = dict.fromkeys(algos, 0.0)
+            secs = dict.fromkeys(algos, 0.0)
+            for _ in range(rounds):
+                for name, algo in built.items():
+                    t0 = time.perf_counter()
+                    result = algo.train()
+                    secs[name] += time.perf_counter() - t0
+                    steps[name] += result["env_runners"]["num_env_steps_sampled"]
+            for algo in built.values():
+                algo.stop()
+            for name in algos:
+                sps = steps[name] / secs[name]
+                rows.append(
+                    {
+                        "env": task,
+                        "algo": name,
+                        "num_env_runners": runners,
+                        "env_steps": steps[name],
+                        "seconds": secs[name],
+                        "env_steps_per_s": sps,
+                    }
+                )
+                print(
+                    f"[throughput] {task:24s} runners={runners} {name:16s} "
+                    f"{sps:8.0f} env steps/s",
+                    flush=True,
+                )
+    df = pd.DataFrame(rows)
+    base = {
+        (r.env, r.num_env_runners, r.algo): r.env_steps_per_s for r in df.itertuples()
+    }
+    df["ratio_to_base"] = [
+        r.env_steps_per_s / base[(r.env, r.num_env_runners, BASE_OF[r.algo])]
+        if r.algo in BASE_OF and (r.env, r.num_env_runners, BASE_OF[r.algo]) in base
+        else None
+        for r in df.itertuples()
+    ]
+    df["vs_epymarl"] = [
+        r.env_steps_per_s / EPYMARL_STEPS_PER_S[get_algorithm(r.algo).base]
+        if r.env == "mpe/simple_spread"
+        else None
+        for r in df.itertuples()
+    ]
+    return df
+
+
+def learning(
+    tasks, algos, seeds, steps: int, out: Path
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """One run per (task, algo, seed); returns (summaries, all progress rows)."""
+    from rsp_rllib.train import run_training
+
+    summaries, progress = [], []
+    for task in tasks:
+        for algo in algos:
+            for seed in seeds:
+                run_dir = out / "runs" / task.replace("/", "__") / algo / f"seed{seed}"
+                print(f"[learning] {task} {algo} seed={seed}", flush=True)
+                s = run_training(
+                    algo=algo,
+                    env=task,
+                    steps=steps,
+                    seed=seed,
+                    out=run_dir,
+                    eval_every_steps=steps,
+                    verbose=False,
+                )
+                summaries.append(s)
+                progress.append(pd.read_parquet(run_dir / "progress.parquet"))
+                print(
+                    f"           return {s['episode_return_mean']:.2f} eval "
+                    f"{s['eval_return_mean']:.2f} RSA {s['rsa_mean']:.3f} eval RSA "
+                    f"{s['eval_rsa_mean']:.3f}",
+                    flush=True,
+                )
+    return pd.DataFrame(summaries), pd.concat(progress, ignore_index=True)
+
+
+def _md(df: pd.DataFrame) -> str:
+    return df.to_markdown(index=False, floatfmt=".3f")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--out", default="results/bench")
+    p.add_argument("--rounds", type=int, default=5, help="throughput rounds")
+    p.add_argument("--steps", type=int, default=30_000, help="learning budget")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--skip-throughput", action="store_true")
+    p.add_argument("--skip-learning", action="store_true")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="tiny sizes, to check the bench itself runs",
+    )
+    args = p.parse_args(argv)
+    if args.quick:
+        args.rounds, args.steps, args.seeds = 1, 2000, 1
+
+    import ray
+    import torch
+
+    from rsp_rllib.report import plot_curves, summary_table
+
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "ray": ray.__version__,
+        "cpus": 2,
+        "args": vars(args),
+    }
+    md = [f"# rsp_rllib benchmarks\n\n```\n{json.dumps(meta, indent=1)}\n```\n"]
+    # Throughput keeps every algorithm built at once (interleaved rounds), each with
+    # its own env runner actors, while only one trains at a time: declare enough
+    # logical CPUs for the idle actors to exist. The machine has 2 real cores.
+    n_algos = len(MAPPO_THROUGHPUT) + 2
+    ray.init(num_cpus=2 + n_algos, include_dashboard=False, log_to_driver=False)
+    try:
+        if not args.skip_throughput:
+            algos = _available(MAPPO_THROUGHPUT) + _available(("qmix", "qmix-rsp"))
+            tp = throughput(THROUGHPUT_TASKS, algos, (0, 1), args.rounds, seed=0)
+            atomic_write_bytes(out / "throughput.csv", tp.to_csv(index=False).encode())
+            md.append(
+                "## Throughput (env steps/s, interleaved rounds, one process)\n\n"
+                + _md(tp)
+                + "\n"
+            )
+        if not args.skip_learning:
+            summ, prog = learning(
+                LEARNING_TASKS,
+                _available(MAPPO_LEARNING),
+                list(range(args.seeds)),
+                args.steps,
+                out,
+            )
+            atomic_write_bytes(
+                out / "learning.csv",
+                summ.drop(columns=["env_config"]).to_csv(index=False).encode(),
+            )
+            atomic_write_parquet(prog, out / "learning_progress.parquet")
+            table = summary_table(
+                summ,
+                [
+                    "episode_return_mean",
+                    "eval_return_mean",
+                    "rsa_mean",
+                    "eval_rsa_mean",
+                ],
+            )
+            md.append(
+                f"## Learning after {args.steps} env steps, {args.seeds} seeds "
+                "(mean +- std)\n\n" + _md(table) + "\n"
+            )
+            plot_curves(
+                prog,
+                out / "learning_curves.png",
+                title=f"MAPPO variants, {args.seeds} seeds (band: min..max)",
+            )
+    finally:
+        ray.shutdown()
+    atomic_write_bytes(out / "bench.md", "\n".join(md).encode())
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
