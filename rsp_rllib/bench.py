@@ -223,6 +223,10 @@ def main(argv: list[str] | None = None) -> int:
             )
     finally:
         ray.shutdown()
+    # bench.md: the latest of each part (a part can be rerun alone with --skip-*).
+    for name in ("throughput.md", "learning.md"):
+        if (out / name).exists():
+            md.append((out / name).read_text())
     atomic_write_bytes(out / "bench.md", "\n".join(md).encode())
     print("\n".join(md))
     return 0

@@ -78,6 +78,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--num-env-runners", type=int, default=0)
     t.add_argument("--num-envs-per-env-runner", type=_pos_int, default=None)
+    t.add_argument(
+        "--eval-every",
+        type=int,
+        default=20_000,
+        metavar="STEPS",
+        help="greedy evaluation (32 episodes) every STEPS env steps and at "
+        "the end; 0 turns it off",
+    )
     t.add_argument("--quiet", action="store_true", help="no per-iteration lines")
 
     sub.add_parser("list-tasks", help="registered tasks")
@@ -121,6 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     from rsp_rllib.algorithms.registry import get_algorithm
     from rsp_rllib.envs import resolve_env
 
+    if args.eval_every < 0:
+        print(
+            f"rsp-rllib: error: --eval-every must be >= 0, got {args.eval_every}",
+            file=sys.stderr,
+        )
+        return 2
     try:  # Fail on bad names before Ray starts.
         get_algorithm(args.algo)
         resolve_env(args.env)
@@ -146,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
             env_config=env_config,
             num_env_runners=args.num_env_runners,
             num_envs_per_env_runner=args.num_envs_per_env_runner,
+            eval_every_steps=args.eval_every or None,
             verbose=not args.quiet,
         )
     finally:

@@ -155,10 +155,24 @@ CLI_CASES = [
         ],
         "--env-config expects key=value, got 'n_agents'",
     ),
+    (
+        [
+            "train",
+            "--algo",
+            "mappo",
+            "--env",
+            "builtin/same_action",
+            "--eval-every",
+            "-5",
+        ],
+        "--eval-every must be >= 0, got -5",
+    ),
 ]
 
 
-@pytest.mark.parametrize("argv,message", CLI_CASES, ids=["algo", "task", "env-config"])
+@pytest.mark.parametrize(
+    "argv,message", CLI_CASES, ids=["algo", "task", "env-config", "eval-every"]
+)
 def test_cli_bad_names_exit_2_with_message(argv, message, capsys):
     assert main(argv) == 2
     assert message in capsys.readouterr().err
@@ -169,6 +183,7 @@ def test_cli_bad_names_exit_2_with_message(argv, message, capsys):
     [
         (["--beta", "-1"], "--beta must be >= 0, got -1"),
         (["--steps", "0"], "expected an integer >= 1, got 0"),
+        (["--eval-every", "x"], "invalid int value"),
     ],
 )
 def test_cli_bad_numbers(argv, message, capsys):
