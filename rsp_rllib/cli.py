@@ -86,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="greedy evaluation (32 episodes) every STEPS env steps and at "
         "the end; 0 turns it off",
     )
+    t.add_argument(
+        "--trunk",
+        choices=("mlp", "gru"),
+        default=None,
+        help="actor trunk of MAPPO variants (default mlp)",
+    )
     t.add_argument("--quiet", action="store_true", help="no per-iteration lines")
 
     sub.add_parser("list-tasks", help="registered tasks")
@@ -161,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
             num_env_runners=args.num_env_runners,
             num_envs_per_env_runner=args.num_envs_per_env_runner,
             eval_every_steps=args.eval_every or None,
+            trunk=args.trunk,
             verbose=not args.quiet,
         )
     finally:

@@ -124,6 +124,7 @@ def run_training(
     num_env_runners: int = 0,
     num_envs_per_env_runner: int | None = None,
     eval_every_steps: int | None = 20_000,
+    trunk: str | None = None,
     verbose: bool = True,
 ) -> dict[str, Any]:
     """Trains ``algo`` on ``env`` for at least ``steps`` env steps.
@@ -145,6 +146,10 @@ def run_training(
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     config = variant.build(beta).task(env, env_config).debugging(seed=seed)
+    if trunk is not None:
+        if not hasattr(config, "network"):
+            raise ValueError(f"--trunk applies to MAPPO variants only, not {algo!r}")
+        config.network(trunk=trunk)
     config.env_runners(num_env_runners=num_env_runners)
     if num_envs_per_env_runner is not None:
         config.env_runners(num_envs_per_env_runner=num_envs_per_env_runner)

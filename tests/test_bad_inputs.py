@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from pettingzoo import ParallelEnv
 
-from rsp_rllib import MAPPOConfig, RSPOptions
+from rsp_rllib import IndividualPolicyModule, MAPPOConfig, RSPOptions
 from rsp_rllib.cli import main
 from rsp_rllib.envs import UnknownTaskError
 
@@ -89,7 +89,7 @@ CASES = [
     ),
     (
         "bad hidden",
-        lambda: MAPPOConfig().sharing(hidden=[0]),
+        lambda: MAPPOConfig().network(hidden=[0]),
         ValueError,
         r"hidden must be positive widths, got \[0\]",
     ),
@@ -115,6 +115,22 @@ CASES = [
         lambda: MAPPOConfig().task(f"{__name__}:no_state_env").validate(),
         ValueError,
         "needs a global state",
+    ),
+    (
+        "unknown trunk",
+        lambda: MAPPOConfig().network(trunk="lstm"),
+        ValueError,
+        "trunk must be 'mlp' or 'gru', got 'lstm'",
+    ),
+    (
+        "gru for no sharing",
+        lambda: IndividualPolicyModule(
+            observation_space=gym.spaces.Box(-1, 1, (2,), np.float32),
+            action_space=gym.spaces.Discrete(2),
+            model_config={"n_agents": 2, "trunk": "gru"},
+        ),
+        ValueError,
+        "trunk='gru' is not available for IndividualPolicyModule",
     ),
     (
         "unknown env_config key",

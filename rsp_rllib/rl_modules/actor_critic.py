@@ -58,9 +58,13 @@ _DEFAULTS: dict[str, Any] = {
     "gate_hidden": [32],
     "share_trunk": False,
     "individual_hidden": None,  # None: same as "hidden".
+    "trunk": "mlp",  # "mlp" or "gru" (fc -> GRU, a stateful module).
 }
 _RLLIB_MODEL_KEYS = {f.name for f in dataclasses.fields(DefaultModelConfig)}
 _GATES = ("learned", "none")
+_TRUNKS = ("mlp", "gru")
+#: Keys of the recurrent state (``Columns.STATE_IN`` / ``STATE_OUT``).
+H_SHARED, H_INDIVIDUAL = "h_shared", "h_individual"
 _CRITIC_INPUTS = ("obs", "state")
 
 
@@ -98,6 +102,14 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
             cfg["activation"] = given.get("fcnet_activation") or "tanh"
         if cfg["critic_hidden"] is None:
             cfg["critic_hidden"] = list(cfg["hidden"])
+        if cfg["trunk"] not in _TRUNKS:
+            raise ValueError(f"trunk must be one of {_TRUNKS}, got {cfg['trunk']!r}")
+        if cfg["trunk"] == "gru" and len(cfg["hidden"]) > 2:
+            raise ValueError(
+                "trunk='gru' takes hidden=[fc_width] or [fc_width, gru_width], got "
+                f"{cfg['hidden']}"
+            )
+        self.recurrent = cfg["trunk"] == "gru"
         self.cfg = cfg
         if not isinstance(self.action_space, gym.spaces.Discrete):
             raise ValueError(
@@ -157,9 +169,13 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
         raise NotImplementedError
 
     def _policy_logits(
-        self, obs: torch.Tensor, agent_index: torch.Tensor | None
-    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Returns unmasked logits ``[B, A]`` and extra train outputs."""
+        self,
+        obs: torch.Tensor,
+        agent_index: torch.Tensor | None,
+        state: dict[str, torch.Tensor],
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """Unmasked logits ``[B, A]`` (``[B, T, A]`` when recurrent), extra train
+        outputs, and the recurrent state out (empty for MLP trunks)."""
         raise NotImplementedError
 
     # -- helpers ----------------------------------------------------------------
@@ -180,7 +196,12 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
         return idx
 
     def _logits(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, Any]]:
-        logits, extra = self._policy_logits(self._obs(batch), self._agent_index(batch))
+        state = batch.get(Columns.STATE_IN, {}) if self.recurrent else {}
+        logits, extra, state_out = self._policy_logits(
+            self._obs(batch), self._agent_index(batch), state
+        )
+        if state_out:
+            extra = {**extra, Columns.STATE_OUT: state_out}
         if self._has_mask:
             mask = batch[Columns.OBS][C.ACTION_MASK_KEY]
             logits = torch.where(
@@ -190,9 +211,22 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
 
     # -- RLModule API -----------------------------------------------------------
     @override(RLModule)
+    def get_initial_state(self) -> dict[str, torch.Tensor]:
+        """Zero GRU states (one per recurrent trunk); empty for MLP trunks."""
+        if not self.recurrent:
+            return {}
+        return {k: torch.zeros(w) for k, w in self._state_widths().items()}
+
+    def _state_widths(self) -> dict[str, int]:
+        return {}
+
+    @override(RLModule)
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
-        logits, _ = self._logits(batch)
-        return {Columns.ACTION_DIST_INPUTS: logits}
+        logits, extra = self._logits(batch)
+        out = {Columns.ACTION_DIST_INPUTS: logits}
+        if Columns.STATE_OUT in extra:
+            out[Columns.STATE_OUT] = extra[Columns.STATE_OUT]
+        return out
 
     @override(RLModule)
     def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
@@ -224,11 +258,16 @@ class SharedPolicyModule(MultiAgentActorCriticModule):
             self.n_actions,
             n_agents=self.n_agents if cfg["agent_id_onehot"] else 0,
             activation=cfg["activation"],
+            recurrent=self.recurrent,
         )
 
-    def _policy_logits(self, obs, agent_index):
+    def _state_widths(self) -> dict[str, int]:
+        return {H_SHARED: self.pi.out_dim}
+
+    def _policy_logits(self, obs, agent_index, state):
         (z,) = self.pi.input_layer(obs)
-        return self.pi.finish(z, agent_index), {}
+        h, h_out = self.pi.trunk(z, agent_index, state.get(H_SHARED))
+        return self.pi.head(h), {}, ({} if h_out is None else {H_SHARED: h_out})
 
 
 class IndividualPolicyModule(MultiAgentActorCriticModule):
@@ -236,6 +275,11 @@ class IndividualPolicyModule(MultiAgentActorCriticModule):
 
     def _build_policy(self) -> None:
         cfg = self.cfg
+        if self.recurrent:
+            raise ValueError(
+                "trunk='gru' is not available for IndividualPolicyModule (no "
+                "sharing); use trunk='mlp'"
+            )
         self.pi = PerAgentMLP(
             self.obs_dim,
             cfg["hidden"],
@@ -245,8 +289,8 @@ class IndividualPolicyModule(MultiAgentActorCriticModule):
             out_gain=0.01,
         )
 
-    def _policy_logits(self, obs, agent_index):
-        return self.pi(obs, agent_index), {}
+    def _policy_logits(self, obs, agent_index, state):
+        return self.pi(obs, agent_index), {}, {}
 
 
 class RSPPolicyModule(MultiAgentActorCriticModule):
@@ -283,6 +327,7 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
             self.n_actions,
             n_agents=self.n_agents if cfg["agent_id_onehot"] else 0,
             activation=act,
+            recurrent=self.recurrent,
         )
         # The first layers of every part that reads the observation (shared trunk,
         # individual trunk, gate) run as one matmul: see SplitLinear.
@@ -297,7 +342,7 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
             self.individual_rest = None
             ind_dim = self.shared.out_dim
         else:
-            self.individual_rest = _rest(ind_hidden, act)
+            self.individual_rest = _rest(ind_hidden, act, recurrent=self.recurrent)
             ind_dim = ind_hidden[-1]
         self.individual_heads = PerAgentMLP(
             ind_dim, [], self.n_actions, n_agents=self.n_agents, out_gain=0.01
@@ -310,41 +355,83 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
         else:
             self.gate_rest = None
 
+    def _state_widths(self) -> dict[str, int]:
+        widths = {H_SHARED: self.shared.out_dim}
+        if self.individual_rest is not None:
+            widths[H_INDIVIDUAL] = self.individual_heads.net[0].weight.shape[1]
+        return widths
+
     def mixture_parts(
-        self, obs: torch.Tensor, agent_index: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Shared logits ``[B, A]``, individual logits ``[B, A]``, g ``[B]`` or None."""
+        self,
+        obs: torch.Tensor,
+        agent_index: torch.Tensor,
+        state: dict[str, torch.Tensor] | None = None,
+    ) -> tuple[
+        torch.Tensor, torch.Tensor, torch.Tensor | None, dict[str, torch.Tensor]
+    ]:
+        """Shared logits, individual logits (``[..., A]``), g (``[...]``) or None, and
+        the recurrent state out (empty for MLP trunks)."""
+        state = state or {}
         parts = self.shared.input_layer(obs)
-        h_shared = self.shared.trunk(parts[0], agent_index)
+        h_shared, hs_out = self.shared.trunk(parts[0], agent_index, state.get(H_SHARED))
         shared = self.shared.head(h_shared)
+        state_out = {} if hs_out is None else {H_SHARED: hs_out}
         if self.individual_rest is None:
             h_ind = h_shared
+        elif self.recurrent:
+            h_ind, hi_out = self.individual_rest(
+                self.act(parts[1]), state[H_INDIVIDUAL]
+            )
+            state_out[H_INDIVIDUAL] = hi_out
         else:
             h_ind = self.individual_rest(self.act(parts[1]))
-        individual = self.individual_heads(h_ind, agent_index)
+        individual = self.individual_heads(
+            h_ind.reshape(-1, h_ind.shape[-1]), agent_index.reshape(-1)
+        ).reshape(*h_ind.shape[:-1], -1)
         g = None
         if self.gate_rest is not None:
             g = torch.sigmoid(self.gate_rest(torch.tanh(parts[-1]))).squeeze(-1)
-        return shared, individual, g
+        return shared, individual, g, state_out
 
-    def _policy_logits(self, obs, agent_index):
-        shared, individual, g = self.mixture_parts(obs, agent_index)
+    def _policy_logits(self, obs, agent_index, state):
+        shared, individual, g, state_out = self.mixture_parts(obs, agent_index, state)
         extra = {} if g is None else {C.GATE: g}
-        return mix_outputs(shared, individual, g), extra
+        return mix_outputs(shared, individual, g), extra, state_out
 
 
-def _rest(hidden: list[int], activation: str) -> torch.nn.Module:
-    """The layers after the first of an MLP trunk (identity for a 1-layer trunk)."""
+def _rest(hidden: list[int], activation: str, *, recurrent: bool = False):
+    """The layers after the first of a trunk: an MLP (identity for one layer) or,
+    for a recurrent trunk, a GRU from ``hidden[0]`` to ``hidden[-1]``."""
+    if recurrent:
+        return _GRU(hidden[0], hidden[-1])
     if len(hidden) == 1:
         return torch.nn.Identity()
     return MLP(hidden[0], hidden[1:], None, activation=activation)
 
 
-class _SharedNet(torch.nn.Module):
-    """A shared MLP policy whose first layer is split out (for fusing).
+class _GRU(torch.nn.Module):
+    """``[B, T, in]`` and ``h0 [B, H]`` -> ``([B, T, H], h_T [B, H])``."""
 
-    ``finish(z, idx)``: z is the first layer's pre-activation ``[B, h0]``; the
-    agent-ID one-hot (if ``n_agents > 0``) enters as an ``AgentEmbedding``.
+    def __init__(self, in_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.gru = torch.nn.GRU(in_dim, hidden, batch_first=True)
+
+    def forward(self, x: torch.Tensor, h0: torch.Tensor):
+        if x.dim() != 3 or h0 is None:
+            raise ValueError(
+                "a recurrent trunk needs obs [B, T, L] and a state_in [B, H]; got obs "
+                f"{tuple(x.shape)} and state {None if h0 is None else tuple(h0.shape)}"
+            )
+        y, h = self.gru(x, h0.unsqueeze(0).contiguous())
+        return y, h.squeeze(0)
+
+
+class _SharedNet(torch.nn.Module):
+    """A shared policy whose first layer is split out (for fusing).
+
+    ``trunk(z, idx, h0)``: z is the first layer's pre-activation ``[..., h0]``; the
+    agent-ID one-hot (if ``n_agents > 0``) enters as an ``AgentEmbedding``; the
+    rest is an MLP, or a GRU when ``recurrent`` (then it also returns ``h_T``).
     """
 
     def __init__(
@@ -355,19 +442,25 @@ class _SharedNet(torch.nn.Module):
         *,
         n_agents: int,
         activation: str,
+        recurrent: bool = False,
     ) -> None:
         super().__init__()
         self.input_layer = SplitLinear(obs_dim, [hidden[0]], gain=math.sqrt(2))
         self.agent_embedding = AgentEmbedding(n_agents, hidden[0]) if n_agents else None
         self.act = activation_class(activation)()
-        self.rest = _rest(hidden, activation)
+        self.recurrent = recurrent
+        self.rest = _rest(hidden, activation, recurrent=recurrent)
         self.head = MLP(hidden[-1], [], n_actions, out_gain=0.01)
         self.out_dim = hidden[-1]
 
-    def trunk(self, z: torch.Tensor, agent_index: torch.Tensor | None) -> torch.Tensor:
+    def trunk(
+        self,
+        z: torch.Tensor,
+        agent_index: torch.Tensor | None,
+        h0: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         if self.agent_embedding is not None:
             z = z + self.agent_embedding(agent_index)
-        return self.rest(self.act(z))
-
-    def finish(self, z: torch.Tensor, agent_index: torch.Tensor | None) -> torch.Tensor:
-        return self.head(self.trunk(z, agent_index))
+        if self.recurrent:
+            return self.rest(self.act(z), h0)
+        return self.rest(self.act(z)), None

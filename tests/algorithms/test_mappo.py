@@ -50,9 +50,12 @@ def test_every_variant_trains_and_reports_metrics(ray_start, name):
         assert learner[C.PREF_TAU_MEAN] > 0
 
 
-def test_train_batch_logp_matches_sampling_logp(ray_start):
+@pytest.mark.parametrize("trunk", ["mlp", "gru"])
+def test_train_batch_logp_matches_sampling_logp(ray_start, trunk):
     """Every column the module reads lines up with the rows it was sampled for."""
-    config = small(MAPPOConfig().task("builtin/distinct_roles").rsp())
+    config = small(
+        MAPPOConfig().task("builtin/distinct_roles").rsp().network(trunk=trunk)
+    )
     algo = config.build_algo()
     try:
         runner = algo.env_runner
@@ -75,6 +78,10 @@ def test_train_batch_logp_matches_sampling_logp(ray_start):
         mask = batch[Columns.LOSS_MASK]
         diff = (logp - batch[Columns.ACTION_LOGP])[mask].abs().max().item()
         assert diff < 1e-4
+        if trunk == "gru":
+            assert logp.dim() == 2  # [B, T]: sequences of max_seq_len steps.
+        result = algo.train()  # And a full PPO update on it.
+        assert C.PREF_LOSS in result["learners"][C.SHARED_MODULE_ID]
     finally:
         algo.stop()
 

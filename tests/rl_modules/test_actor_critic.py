@@ -80,7 +80,9 @@ def test_shapes_values_and_masking(cls, cfg):
 
 
 def _parts(m, b):
-    shared, individual, _ = m.mixture_parts(b[Columns.OBS][C.OBS_KEY], b[C.AGENT_INDEX])
+    shared, individual, _, _ = m.mixture_parts(
+        b[Columns.OBS][C.OBS_KEY], b[C.AGENT_INDEX]
+    )
     return shared, individual
 
 
@@ -192,3 +194,55 @@ def test_bad_configs():
             action_space=gym.spaces.Box(-1, 1, (2,)),
             model_config={"n_agents": 2},
         )
+
+
+def _seq_batch(b=4, t=6):
+    torch.manual_seed(2)
+    return {
+        Columns.OBS: {
+            C.OBS_KEY: torch.randn(b, t, OBS),
+            C.ACTION_MASK_KEY: torch.ones(b, t, ACTS),
+            C.STATE_KEY: torch.randn(b, t, STATE),
+        },
+        C.AGENT_INDEX: (torch.arange(b) % N_AGENTS)[:, None].expand(b, t),
+    }
+
+
+@pytest.mark.parametrize(
+    "cls,cfg",
+    [
+        (SharedPolicyModule, {"agent_id_onehot": True}),
+        (RSPPolicyModule, {}),
+        (RSPPolicyModule, {"share_trunk": True}),
+    ],
+)
+def test_gru_trunk_sequence_equals_step_by_step(cls, cfg):
+    """The learner's sequence forward equals the env runner's one-step forwards."""
+    m = make(cls, trunk="gru", hidden=[16], **cfg)
+    assert m.is_stateful()
+    b = _seq_batch()
+    init = {k: v.expand(4, -1) for k, v in m.get_initial_state().items()}
+    out = m.forward_train({**b, Columns.STATE_IN: init})
+    logits = out[Columns.ACTION_DIST_INPUTS]
+    assert logits.shape == (4, 6, ACTS)
+    assert m.compute_values(b).shape == (4, 6)
+    if cls is RSPPolicyModule:
+        assert out[C.GATE].shape == (4, 6)
+    state, steps = init, []
+    for t in range(6):
+        step = {
+            Columns.OBS: {k: v[:, t : t + 1] for k, v in b[Columns.OBS].items()},
+            C.AGENT_INDEX: b[C.AGENT_INDEX][:, t : t + 1],
+            Columns.STATE_IN: state,
+        }
+        o = m.forward_exploration(step)
+        steps.append(o[Columns.ACTION_DIST_INPUTS])
+        state = o[Columns.STATE_OUT]
+    torch.testing.assert_close(torch.cat(steps, 1), logits)
+    assert set(state) == set(m.get_initial_state())
+    torch.testing.assert_close(state, out[Columns.STATE_OUT])
+
+
+def test_gru_trunk_rejects_deep_hidden():
+    with pytest.raises(ValueError, match="trunk='gru' takes hidden"):
+        make(RSPPolicyModule, trunk="gru", hidden=[8, 8, 8])

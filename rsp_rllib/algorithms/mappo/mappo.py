@@ -71,6 +71,8 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         self.agent_id_onehot = True
         self.centralized_critic = True
         self.hidden = [64, 64]
+        self.trunk = "mlp"
+        self.max_seq_len = 20
 
     def _needs_state(self) -> bool:
         return self.centralized_critic
@@ -82,7 +84,6 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         *,
         agent_id_onehot: bool = NotProvided,
         centralized_critic: bool = NotProvided,
-        hidden: list[int] = NotProvided,
         agent_ids: list[Any] = NotProvided,
     ) -> MAPPOConfig:
         """How the policy is shared.
@@ -93,7 +94,6 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             agent_id_onehot: Feed the agent-ID one-hot to the shared network.
             centralized_critic: Critic on the env's global state (MAPPO) instead of
                 the agent's own observation (IPPO-style).
-            hidden: Hidden widths of actor and critic.
             agent_ids: Ordered agent ids; default: the env's ``possible_agents``.
         """
         if mode is not NotProvided:
@@ -112,12 +112,41 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             self.centralized_critic = bool(centralized_critic)
             if self.task_name is not None:
                 self.env_config = self._wrapper_config()
+        if agent_ids is not NotProvided:
+            self.agent_ids = list(agent_ids)
+        return self
+
+    def network(
+        self,
+        *,
+        hidden: list[int] = NotProvided,
+        trunk: str = NotProvided,
+        max_seq_len: int = NotProvided,
+    ) -> MAPPOConfig:
+        """Actor / critic networks.
+
+        Args:
+            hidden: Hidden widths (actor trunks and critic). With ``trunk="gru"``:
+                ``[fc_width]`` or ``[fc_width, gru_width]``.
+            trunk: "mlp", or "gru" (fc -> GRU actor trunks; a stateful module
+                trained on sequences of ``max_seq_len`` steps). The critic stays an
+                MLP on the global state.
+            max_seq_len: Training sequence length of a GRU trunk.
+        """
         if hidden is not NotProvided:
             if not hidden or any(int(w) < 1 for w in hidden):
                 raise ValueError(f"hidden must be positive widths, got {hidden!r}")
             self.hidden = [int(w) for w in hidden]
-        if agent_ids is not NotProvided:
-            self.agent_ids = list(agent_ids)
+        if trunk is not NotProvided:
+            if trunk not in ("mlp", "gru"):
+                raise ValueError(f"trunk must be 'mlp' or 'gru', got {trunk!r}")
+            self.trunk = trunk
+        if max_seq_len is not NotProvided:
+            if not (isinstance(max_seq_len, int) and max_seq_len >= 1):
+                raise ValueError(
+                    f"max_seq_len must be an int >= 1, got {max_seq_len!r}"
+                )
+            self.max_seq_len = max_seq_len
         return self
 
     def rsp(
@@ -176,6 +205,8 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             "hidden": list(self.hidden),
             "critic_input": "state" if self.centralized_critic else "obs",
             "agent_id_onehot": self.agent_id_onehot,
+            "trunk": self.trunk,
+            "max_seq_len": self.max_seq_len,
         }
         if self.sharing_mode == "shared":
             return SharedPolicyModule, model_config

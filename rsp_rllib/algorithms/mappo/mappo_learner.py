@@ -78,8 +78,18 @@ class RSPPPOTorchLearner(PPOTorchLearner):
 
     def _log_rsp(self, module_id, n_agents, batch, gate, l_pre, mask) -> None:
         with torch.no_grad():
-            w = torch.ones_like(gate) if mask is None else mask.to(gate.dtype)
-            idx = batch[C.AGENT_INDEX].long()
+            # Rows may be [B] (MLP trunks) or [B, T] (GRU trunks): flatten.
+            gate = gate.reshape(-1)
+            w = (
+                torch.ones_like(gate)
+                if mask is None
+                else mask.reshape(-1).to(gate.dtype)
+            )
+            idx = batch[C.AGENT_INDEX].long().reshape(-1)
+            col = {
+                k: batch[k].reshape(-1)
+                for k in (C.PREF_TARGET, C.PREF_TAU, C.OBS_SIMILARITY)
+            }
             sums = torch.zeros(n_agents, device=gate.device).index_add_(
                 0, idx, gate * w
             )
@@ -89,9 +99,9 @@ class RSPPPOTorchLearner(PPOTorchLearner):
             stats = {
                 C.PREF_LOSS: l_pre.detach(),
                 C.GATE_MEAN: (gate * w).sum() / total,
-                C.PREF_TARGET_MEAN: (batch[C.PREF_TARGET] * w).sum() / total,
-                C.PREF_TAU_MEAN: (batch[C.PREF_TAU] * w).sum() / total,
-                C.OBS_SIM_MEAN: (batch[C.OBS_SIMILARITY] * w).sum() / total,
+                C.PREF_TARGET_MEAN: (col[C.PREF_TARGET] * w).sum() / total,
+                C.PREF_TAU_MEAN: (col[C.PREF_TAU] * w).sum() / total,
+                C.OBS_SIM_MEAN: (col[C.OBS_SIMILARITY] * w).sum() / total,
             }
             for i in range(n_agents):
                 stats[C.GATE_MEAN_AGENT.format(i)] = per_agent[i]
