@@ -34,6 +34,7 @@ EPYMARL_STEPS_PER_S = {"qmix": 480.0, "mappo": 360.0}
 
 THROUGHPUT_TASKS = ("mpe/simple_spread", "builtin/distinct_roles")
 LEARNING_TASKS = ("builtin/distinct_roles", "builtin/same_action")
+MPE_LEARNING = ("mappo", "mappo-rsp", "qmix", "qmix-rsp")
 MAPPO_THROUGHPUT = ("mappo", "mappo-rsp", "mappo-noid", "mappo-noshare")
 MAPPO_LEARNING = ("mappo-noid", "mappo", "mappo-noshare", "mappo-rsp")
 #: Which base each RSP variant's throughput is compared with.
@@ -147,8 +148,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=5, help="throughput rounds")
     p.add_argument("--steps", type=int, default=30_000, help="learning budget")
     p.add_argument("--seeds", type=int, default=3)
+    p.add_argument(
+        "--mpe-steps",
+        type=int,
+        default=150_000,
+        help="learning budget on mpe/simple_spread",
+    )
+    p.add_argument("--mpe-seeds", type=int, default=1)
     p.add_argument("--skip-throughput", action="store_true")
     p.add_argument("--skip-learning", action="store_true")
+    p.add_argument("--skip-mpe", action="store_true")
     p.add_argument(
         "--quick",
         action="store_true",
@@ -157,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.quick:
         args.rounds, args.steps, args.seeds = 1, 2000, 1
+        args.mpe_steps, args.mpe_seeds = 2000, 1
 
     import ray
     import torch
@@ -221,10 +231,45 @@ def main(argv: list[str] | None = None) -> int:
                 out / "learning_curves.png",
                 title=f"MAPPO variants, {args.seeds} seeds (band: min..max)",
             )
+        if not args.skip_mpe:
+            summ, prog = learning(
+                ("mpe/simple_spread",),
+                _available(MPE_LEARNING),
+                list(range(args.mpe_seeds)),
+                args.mpe_steps,
+                out,
+            )
+            atomic_write_bytes(
+                out / "mpe.csv",
+                summ.drop(columns=["env_config"]).to_csv(index=False).encode(),
+            )
+            atomic_write_parquet(prog, out / "mpe_progress.parquet")
+            table = summary_table(
+                summ,
+                [
+                    "episode_return_mean",
+                    "eval_return_mean",
+                    "rsa_mean",
+                    "env_steps_per_s",
+                ],
+            )
+            part = (
+                f"## MPE simple_spread after {args.mpe_steps} env steps, "
+                f"{args.mpe_seeds} seed(s)\n\nRandom play scores a team return "
+                "of -27.0 +- 7.6 per episode (200 episodes, 25 steps).\n\n"
+                + _md(table)
+                + "\n"
+            )
+            atomic_write_bytes(out / "mpe.md", part.encode())
+            plot_curves(
+                prog,
+                out / "mpe_curves.png",
+                title="MPE simple_spread (band: min..max over seeds)",
+            )
     finally:
         ray.shutdown()
     # bench.md: the latest of each part (a part can be rerun alone with --skip-*).
-    for name in ("throughput.md", "learning.md"):
+    for name in ("throughput.md", "learning.md", "mpe.md"):
         if (out / name).exists():
             md.append((out / name).read_text())
     atomic_write_bytes(out / "bench.md", "\n".join(md).encode())
