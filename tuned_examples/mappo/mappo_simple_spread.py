@@ -6,7 +6,8 @@ How to run:
     (add --as-test to fail unless the expected return is reached)
 
 Results to expect (2-core CPU, default budget of 300,000 env steps, seed 0):
-    see results/bench for measured curves; random play scores a team return of -27.0 +- 7.6
+    see results/bench for measured curves; random play scores a team return
+    of -27.0 +- 7.6
     (200 episodes, 25 steps).
 """
 
