@@ -5,7 +5,9 @@ from pathlib import Path
 
 import pytest
 
-EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "tuned_examples").rglob("*.py"))
+EXAMPLES = sorted(
+    (Path(__file__).resolve().parents[1] / "tuned_examples").rglob("*.py")
+)
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
