@@ -155,6 +155,11 @@ def main(argv: list[str] | None = None) -> int:
         help="learning budget on mpe/simple_spread",
     )
     p.add_argument("--mpe-seeds", type=int, default=1)
+    p.add_argument(
+        "--mpe-algos",
+        default=",".join(MPE_LEARNING),
+        help="comma-separated algorithms for the MPE part",
+    )
     p.add_argument("--skip-throughput", action="store_true")
     p.add_argument("--skip-learning", action="store_true")
     p.add_argument("--skip-mpe", action="store_true")
@@ -234,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.skip_mpe:
             summ, prog = learning(
                 ("mpe/simple_spread",),
-                _available(MPE_LEARNING),
+                _available(tuple(args.mpe_algos.split(","))),
                 list(range(args.mpe_seeds)),
                 args.mpe_steps,
                 out,
