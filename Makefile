@@ -26,12 +26,12 @@ test-slow: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/pytest -q -m slow
 
 lint: $(STAMP)
-	$(BIN)/ruff check rsp_rllib tests tuned_examples tune_sweeps
-	$(BIN)/ruff format --check rsp_rllib tests tuned_examples tune_sweeps
+	$(BIN)/ruff check rsp_rllib tests tuned_examples
+	$(BIN)/ruff format --check rsp_rllib tests tuned_examples
 
 format: $(STAMP)
-	$(BIN)/ruff format rsp_rllib tests tuned_examples tune_sweeps
-	$(BIN)/ruff check --fix rsp_rllib tests tuned_examples tune_sweeps
+	$(BIN)/ruff format rsp_rllib tests tuned_examples
+	$(BIN)/ruff check --fix rsp_rllib tests tuned_examples
 
 demo: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.demo --out demo_out
