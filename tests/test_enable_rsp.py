@@ -59,10 +59,14 @@ class OddOneOut(ParallelEnv):
         return out
 
 
-register_env("odd_one_out", lambda cfg: ParallelPettingZooEnv(OddOneOut(**cfg)))
+def make_odd_one_out(cfg):
+    return ParallelPettingZooEnv(OddOneOut(**cfg))
 
 
 def user_config() -> PPOConfig:
+    # Registered here, as a user script would before building its config (Ray
+    # clears Tune's registry when an earlier test module shuts Ray down).
+    register_env("odd_one_out", make_odd_one_out)
     return (
         PPOConfig()
         .environment("odd_one_out", env_config={"episode_len": 10})
