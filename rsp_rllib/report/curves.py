@@ -41,6 +41,7 @@ def plot_curves(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     tasks = sorted(df["env"].unique())
     fig, axes = plt.subplots(
@@ -74,6 +75,7 @@ def plot_curves(
                 )
             ax.set_title(f"{task}: {label}", fontsize=10)
             ax.set_xlabel("env steps")
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
             ax.grid(alpha=0.3)
             if r == 0 and c == 0:
                 ax.legend(fontsize=8)
