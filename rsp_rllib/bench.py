@@ -12,8 +12,9 @@ Two parts, both measured in one process so that ratios compare like with like:
    (train metrics of the last iteration and a 32-episode greedy evaluation).
 
 Files (in ``--out``): ``throughput.csv``, ``learning.csv`` (one row per run),
-``learning_progress.parquet`` (every iteration of every run), ``bench.md`` (the
-tables), ``learning_curves.png``.
+``learning_progress.parquet`` (every iteration of every run), ``learning.md``,
+``learning_curves.png``, the same four for ``mpe`` (MPE simple_spread), and
+``bench.md`` (all tables; a part rerun alone with ``--skip-*`` replaces its own).
 """
 
 from __future__ import annotations
@@ -136,6 +137,34 @@ def learning(
     return pd.DataFrame(summaries), pd.concat(progress, ignore_index=True)
 
 
+def learning_part(
+    name, tasks, algos, seeds: int, steps: int, out: Path, *, title: str, note: str = ""
+) -> None:
+    """Runs ``learning`` and writes ``<name>.csv``, ``<name>_progress.parquet``,
+    ``<name>.md`` (mean +- std over seeds) and ``<name>_curves.png``."""
+    from rsp_rllib.report import plot_curves, summary_table
+
+    summ, prog = learning(tasks, algos, list(range(seeds)), steps, out)
+    csv = summ.drop(columns=["env_config"]).to_csv(index=False)
+    atomic_write_bytes(out / f"{name}.csv", csv.encode())
+    atomic_write_parquet(prog, out / f"{name}_progress.parquet")
+    table = summary_table(
+        summ,
+        [
+            "episode_return_mean",
+            "eval_return_mean",
+            "rsa_mean",
+            "eval_rsa_mean",
+            "env_steps_per_s",
+        ],
+    )
+    text = f"## {title} (mean +- std over seeds)\n\n{note}\n\n{_md(table)}\n"
+    atomic_write_bytes(out / f"{name}.md", text.encode())
+    plot_curves(
+        prog, out / f"{name}_curves.png", title=f"{title} (band: min..max over seeds)"
+    )
+
+
 def _md(df: pd.DataFrame) -> str:
     return df.to_markdown(index=False, floatfmt=".3f")
 
@@ -176,8 +205,6 @@ def main(argv: list[str] | None = None) -> int:
     import ray
     import torch
 
-    from rsp_rllib.report import plot_curves, summary_table
-
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -200,76 +227,30 @@ def main(argv: list[str] | None = None) -> int:
             algos = _available(MAPPO_THROUGHPUT) + _available(("qmix", "qmix-rsp"))
             tp = throughput(THROUGHPUT_TASKS, algos, (0, 1), args.rounds, seed=0)
             atomic_write_bytes(out / "throughput.csv", tp.to_csv(index=False).encode())
-            md.append(
-                "## Throughput (env steps/s, interleaved rounds, one process)\n\n"
-                + _md(tp)
-                + "\n"
-            )
+            part = "## Throughput (env steps/s, interleaved rounds, one process)\n\n"
+            atomic_write_bytes(out / "throughput.md", (part + _md(tp) + "\n").encode())
         if not args.skip_learning:
-            summ, prog = learning(
+            learning_part(
+                "learning",
                 LEARNING_TASKS,
                 _available(MAPPO_LEARNING),
-                list(range(args.seeds)),
+                args.seeds,
                 args.steps,
                 out,
-            )
-            atomic_write_bytes(
-                out / "learning.csv",
-                summ.drop(columns=["env_config"]).to_csv(index=False).encode(),
-            )
-            atomic_write_parquet(prog, out / "learning_progress.parquet")
-            table = summary_table(
-                summ,
-                [
-                    "episode_return_mean",
-                    "eval_return_mean",
-                    "rsa_mean",
-                    "eval_rsa_mean",
-                ],
-            )
-            md.append(
-                f"## Learning after {args.steps} env steps, {args.seeds} seeds "
-                "(mean +- std)\n\n" + _md(table) + "\n"
-            )
-            plot_curves(
-                prog,
-                out / "learning_curves.png",
-                title=f"MAPPO variants, {args.seeds} seeds (band: min..max)",
+                title=f"Learning after {args.steps} env steps, {args.seeds} seeds",
             )
         if not args.skip_mpe:
-            summ, prog = learning(
+            learning_part(
+                "mpe",
                 ("mpe/simple_spread",),
                 _available(tuple(args.mpe_algos.split(","))),
-                list(range(args.mpe_seeds)),
+                args.mpe_seeds,
                 args.mpe_steps,
                 out,
-            )
-            atomic_write_bytes(
-                out / "mpe.csv",
-                summ.drop(columns=["env_config"]).to_csv(index=False).encode(),
-            )
-            atomic_write_parquet(prog, out / "mpe_progress.parquet")
-            table = summary_table(
-                summ,
-                [
-                    "episode_return_mean",
-                    "eval_return_mean",
-                    "rsa_mean",
-                    "env_steps_per_s",
-                ],
-            )
-            part = (
-                f"## MPE simple_spread after {args.mpe_steps} env steps, "
-                f"{args.mpe_seeds} seed(s)\n\nRandom play scores a team return "
-                "of -27.0 +- 7.6 per episode (200 episodes, 25 steps).\n\n"
-                + _md(table)
-                + "\n"
-            )
-            atomic_write_bytes(out / "mpe.md", part.encode())
-            plot_curves(
-                prog,
-                out / "mpe_curves.png",
-                title="MPE simple_spread (band: min..max over seeds)",
+                title=f"MPE simple_spread after {args.mpe_steps} env steps, "
+                f"{args.mpe_seeds} seed(s)",
+                note="Random play scores a team return of -27.0 +- 7.6 per episode "
+                "(200 episodes, 25 steps).",
             )
     finally:
         ray.shutdown()
