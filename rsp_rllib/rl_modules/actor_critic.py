@@ -59,6 +59,7 @@ _DEFAULTS: dict[str, Any] = {
     "share_trunk": False,
     "individual_hidden": None,  # None: same as "hidden".
     "trunk": "mlp",  # "mlp" or "gru" (fc -> GRU, a stateful module).
+    "value_norm": False,  # MAPPO's ValueNorm: the critic predicts normalized values.
 }
 _RLLIB_MODEL_KEYS = {f.name for f in dataclasses.fields(DefaultModelConfig)}
 _GATES = ("learned", "none")
@@ -159,6 +160,11 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
             critic_in = _flat_dim(state_space, f"observation[{C.STATE_KEY!r}]")
         else:
             critic_in = self.obs_dim
+        # Running (debiased) mean and mean of squares of the value targets, for
+        # MAPPO's value normalisation (updated by the learner; see update_value_norm).
+        self.register_buffer("vn_mean", torch.zeros(()))
+        self.register_buffer("vn_mean_sq", torch.zeros(()))
+        self.register_buffer("vn_debias", torch.zeros(()))
         self.critic = MLP(
             critic_in, cfg["critic_hidden"], 1, activation=cfg["activation"]
         )
@@ -233,15 +239,37 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
         logits, extra = self._logits(batch)
         return {Columns.ACTION_DIST_INPUTS: logits, **extra}
 
+    def value_norm_stats(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean, std) of the value targets seen so far (0, 1 before any update)."""
+        debias = self.vn_debias.clamp(min=1e-5)
+        mean = self.vn_mean / debias
+        var = (self.vn_mean_sq / debias - mean**2).clamp(min=1e-2)
+        if self.vn_debias.item() == 0:
+            return torch.zeros_like(mean), torch.ones_like(mean)
+        return mean, var.sqrt()
+
+    @torch.no_grad()
+    def update_value_norm(self, targets: torch.Tensor, beta: float = 0.99999) -> None:
+        """Folds a batch of value targets into the running statistics (MAPPO)."""
+        self.vn_mean.mul_(beta).add_((1 - beta) * targets.mean())
+        self.vn_mean_sq.mul_(beta).add_((1 - beta) * (targets**2).mean())
+        self.vn_debias.mul_(beta).add_(1 - beta)
+
     @override(ValueFunctionAPI)
     def compute_values(
         self, batch: dict[str, Any], embeddings: Any | None = None
     ) -> torch.Tensor:
+        """Values in reward units ``[B]`` (``[B, T]`` for GRU trunks); with
+        ``value_norm`` the critic's output is de-normalized with the running stats."""
         if self.cfg["critic_input"] == "state":
             x = batch[Columns.OBS][C.STATE_KEY]
         else:
             x = self._obs(batch)
-        return self.critic(x).squeeze(-1)
+        v = self.critic(x).squeeze(-1)
+        if self.cfg["value_norm"]:
+            mean, std = self.value_norm_stats()
+            v = v * std + mean
+        return v
 
 
 class SharedPolicyModule(MultiAgentActorCriticModule):

@@ -20,7 +20,9 @@ def small(config: MAPPOConfig, seed: int = 0) -> MAPPOConfig:
     )
 
 
-@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+@pytest.mark.parametrize(
+    "name", sorted(n for n, v in ALGORITHMS.items() if v.base == "mappo")
+)
 def test_every_variant_trains_and_reports_metrics(ray_start, name):
     config = small(get_algorithm(name).build(None).task("builtin/distinct_roles"))
     algo = config.build_algo()
@@ -142,3 +144,25 @@ def test_metrics_visible_in_tune_results(ray_start, tmp_path):
         f"learners/{C.SHARED_MODULE_ID}/{C.PREF_LOSS}",
     ):
         assert col in df.columns, col
+
+
+def test_actor_and_critic_have_separate_optimizers(ray_start):
+    from rsp_rllib.algorithms.mappo.mappo_learner import (
+        ACTOR_OPTIMIZER,
+        CRITIC_OPTIMIZER,
+    )
+
+    algo = small(MAPPOConfig().task("builtin/same_action").rsp()).build_algo()
+    try:
+        learner = algo.learner_group._learner
+        names = [n for n, _ in learner.get_optimizers_for_module(C.SHARED_MODULE_ID)]
+        assert names == [ACTOR_OPTIMIZER, CRITIC_OPTIMIZER]
+        module = learner.module[C.SHARED_MODULE_ID]
+        (_, critic_opt) = learner.get_optimizers_for_module(C.SHARED_MODULE_ID)[1]
+        critic_params = {id(p) for g in critic_opt.param_groups for p in g["params"]}
+        assert critic_params == {id(p) for p in module.critic.parameters()}
+        stats = algo.train()["learners"][C.SHARED_MODULE_ID]
+        assert f"gradients_{ACTOR_OPTIMIZER}_global_norm" in stats
+        assert module.vn_debias.item() > 0  # Value normalisation was updated.
+    finally:
+        algo.stop()

@@ -246,3 +246,21 @@ def test_gru_trunk_sequence_equals_step_by_step(cls, cfg):
 def test_gru_trunk_rejects_deep_hidden():
     with pytest.raises(ValueError, match="trunk='gru' takes hidden"):
         make(RSPPolicyModule, trunk="gru", hidden=[8, 8, 8])
+
+
+def test_value_norm_statistics_and_denormalized_values():
+    m = make(SharedPolicyModule, value_norm=True)
+    b = batch()
+    raw = m.critic(b[Columns.OBS][C.STATE_KEY]).squeeze(-1)
+    torch.testing.assert_close(m.compute_values(b), raw)  # No stats yet: identity.
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        m.update_value_norm(
+            torch.as_tensor(rng.normal(-20.0, 4.0, 256), dtype=torch.float32)
+        )
+    mean, std = m.value_norm_stats()
+    assert mean.item() == pytest.approx(-20.0, abs=0.3)
+    assert std.item() == pytest.approx(4.0, abs=0.3)
+    torch.testing.assert_close(m.compute_values(b), raw * std + mean)
+    # The statistics are module state: they travel with weights and checkpoints.
+    assert {"vn_mean", "vn_mean_sq", "vn_debias"} <= set(m.state_dict())

@@ -72,6 +72,7 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         self.centralized_critic = True
         self.hidden = [64, 64]
         self.trunk = "mlp"
+        self.value_norm = True
         self.max_seq_len = 20
 
     def _needs_state(self) -> bool:
@@ -122,6 +123,7 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         hidden: list[int] = NotProvided,
         trunk: str = NotProvided,
         max_seq_len: int = NotProvided,
+        value_norm: bool = NotProvided,
     ) -> MAPPOConfig:
         """Actor / critic networks.
 
@@ -132,6 +134,8 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
                 trained on sequences of ``max_seq_len`` steps). The critic stays an
                 MLP on the global state.
             max_seq_len: Training sequence length of a GRU trunk.
+            value_norm: MAPPO's value normalisation (the critic predicts values
+                normalized by running statistics of the value targets).
         """
         if hidden is not NotProvided:
             if not hidden or any(int(w) < 1 for w in hidden):
@@ -147,6 +151,8 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
                     f"max_seq_len must be an int >= 1, got {max_seq_len!r}"
                 )
             self.max_seq_len = max_seq_len
+        if value_norm is not NotProvided:
+            self.value_norm = bool(value_norm)
         return self
 
     def rsp(
@@ -207,6 +213,7 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             "agent_id_onehot": self.agent_id_onehot,
             "trunk": self.trunk,
             "max_seq_len": self.max_seq_len,
+            "value_norm": self.value_norm,
         }
         if self.sharing_mode == "shared":
             return SharedPolicyModule, model_config

@@ -7,6 +7,7 @@ from typing import Any
 import torch
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
 from ray.rllib.core.columns import Columns
+from ray.rllib.evaluation.postprocessing import Postprocessing
 from ray.rllib.utils.annotations import override
 from ray.rllib.utils.typing import ModuleID, TensorType
 
@@ -34,6 +35,10 @@ def preference_loss(
     return n_agents * err[mask].sum() / mask.sum().clamp(min=1)
 
 
+#: Optimizer names when the actor and the critic are optimized apart.
+ACTOR_OPTIMIZER, CRITIC_OPTIMIZER = "actor", "critic"
+
+
 class RSPPPOTorchLearner(PPOTorchLearner):
     """PPOTorchLearner whose loss adds ``beta * L_pre`` for modules with a gate.
 
@@ -41,7 +46,32 @@ class RSPPPOTorchLearner(PPOTorchLearner):
     whose train batch carries ``rsp_pref_target`` (``PreferenceTargetConnector``).
     Modules without a gate (baselines, the gate-free ablation) train as plain PPO.
     RSP options come from ``config.learner_config_dict["rsp"]``.
+
+    For this package's actor-critic modules it also does what MAPPO does: the actor
+    and the critic get separate Adam optimizers (so gradient clipping applies to
+    each apart, and a large value loss cannot shrink the policy's step), and with
+    ``value_norm`` the running value-target statistics are updated per minibatch.
     """
+
+    @override(PPOTorchLearner)
+    def configure_optimizers_for_module(self, module_id: ModuleID, config=None):
+        module = self._module[module_id]
+        critic = getattr(module, "critic", None)
+        if critic is None:
+            return super().configure_optimizers_for_module(module_id, config)
+        critic_ids = {id(p) for p in critic.parameters()}
+        actor = [p for p in self.get_parameters(module) if id(p) not in critic_ids]
+        for name, params in (
+            (ACTOR_OPTIMIZER, actor),
+            (CRITIC_OPTIMIZER, list(critic.parameters())),
+        ):
+            self.register_optimizer(
+                module_id=module_id,
+                optimizer_name=name,
+                optimizer=torch.optim.Adam(params),
+                params=params,
+                lr_or_lr_schedule=config.lr,
+            )
 
     @override(PPOTorchLearner)
     def compute_loss_for_module(
@@ -52,6 +82,11 @@ class RSPPPOTorchLearner(PPOTorchLearner):
         batch: dict[str, Any],
         fwd_out: dict[str, TensorType],
     ) -> TensorType:
+        module = self.module[module_id].unwrapped()
+        if getattr(module, "cfg", {}).get("value_norm"):
+            targets = batch[Postprocessing.VALUE_TARGETS]
+            mask = batch.get(Columns.LOSS_MASK)
+            module.update_value_norm(targets if mask is None else targets[mask])
         loss = super().compute_loss_for_module(
             module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
         )
@@ -69,7 +104,6 @@ class RSPPPOTorchLearner(PPOTorchLearner):
                 f"train batch of module {module_id!r} lacks {C.PREF_TARGET!r}: add "
                 "rsp_rllib.connectors.PreferenceTargetConnector to the learner pipeline"
             )
-        module = self.module[module_id].unwrapped()
         mask = batch.get(Columns.LOSS_MASK)
         gate = fwd_out[C.GATE]
         l_pre = preference_loss(gate, batch[C.PREF_TARGET], module.n_agents, mask)
