@@ -158,7 +158,8 @@ def learning_part(
             "env_steps_per_s",
         ],
     )
-    text = f"## {title} (mean +- std over seeds)\n\n{note}\n\n{_md(table)}\n"
+    note = f"{note}\n\n" if note else ""
+    text = f"## {title} (mean +- std over seeds)\n\n{note}{_md(table)}\n"
     atomic_write_bytes(out / f"{name}.md", text.encode())
     plot_curves(
         prog, out / f"{name}_curves.png", title=f"{title} (band: min..max over seeds)"
