@@ -11,6 +11,8 @@ from __future__ import annotations
 # ---------------------------------------------------------------------------
 #: The one module that all agents map to when they share a policy.
 SHARED_MODULE_ID = "shared"
+#: QMIX's mixer: a learner-only module next to the agent network (never sampled with).
+MIXER_MODULE_ID = "mixer"
 
 # ---------------------------------------------------------------------------
 # Observation dict keys (per agent) produced by ``rsp_rllib.envs.RSPMultiAgentEnv``.
@@ -48,6 +50,23 @@ PREF_TAU = "rsp_pref_tau"
 GATE = "rsp_gate"
 
 # ---------------------------------------------------------------------------
+# QMIX (value decomposition). Its train batch is joint: one row per episode with
+# all agents aligned per timestep (see ``rsp_rllib.algorithms.qmix.replay``), under
+# RLlib's own column names where one fits: ``Columns.OBS`` (a dict of ``OBS_KEY``
+# [B, T+1, n, L] and ``ACTION_MASK_KEY`` [B, T+1, n, A]), ``STATE_KEY`` [B, T+1, S],
+# ``Columns.ACTIONS`` [B, T, n], ``Columns.REWARDS`` (team reward) [B, T],
+# ``Columns.TERMINATEDS`` [B, T] (1.0 at a terminal step only, never at a
+# truncation), ``Columns.LOSS_MASK`` [B, T] (1.0 where the episode has a step) and
+# ``OBS_SIMILARITY`` [B, T+1].
+# ---------------------------------------------------------------------------
+#: float32 [..., A], the agent network's per-action Q-values (train: [B, T+1, n, A]).
+Q_VALUES = "q_values"
+#: float32 [..., n], per-agent values fed to the mixer.
+AGENT_QS = "agent_qs"
+#: float32 [...], the mixer's team value Q_tot.
+Q_TOT = "q_tot"
+
+# ---------------------------------------------------------------------------
 # Config keys (``learner_config_dict`` / ``model_config``).
 # ---------------------------------------------------------------------------
 #: Key of the RSP options dict inside ``config.learner_config_dict``.
@@ -69,6 +88,18 @@ TEAM_RETURN_MEAN = "team/episode_return_mean"
 WIN_RATE = "team/win_rate"
 #: Episode length.
 EPISODE_LEN_MEAN = "team/episode_len_mean"
+
+#: QMIX learner metrics (under the agent module id).
+QMIX_LOSS = "loss"
+TD_ERROR_ABS = "td_error_abs"
+Q_TAKEN_MEAN = "q_taken_mean"
+TARGET_MEAN = "target_mean"
+EPSILON = "epsilon"
+NUM_TARGET_UPDATES = "num_target_updates"
+#: QMIX's replay metrics land under ``result[REPLAY_RESULTS]``.
+REPLAY_RESULTS = "replay"
+#: Episodes held in the replay buffer.
+REPLAY_NUM_EPISODES = "num_episodes"
 
 #: Learner metrics (per module).
 PREF_LOSS = "rsp/pref_loss"

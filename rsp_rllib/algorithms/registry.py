@@ -5,7 +5,10 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+
 from rsp_rllib.algorithms.mappo import MAPPOConfig
+from rsp_rllib.algorithms.qmix import QMIXConfig, VDNMixer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -14,9 +17,9 @@ class AlgoVariant:
 
     Attributes:
         name: CLI name, e.g. "mappo-rsp".
-        base: Base method ("mappo").
+        base: Base method ("mappo", "qmix").
         variant: "shared+id", "shared", "no-sharing", "rsp", "rsp-no-pref",
-            "rsp-no-gate".
+            "rsp-no-gate", "vdn".
         description: One line for ``rsp-rllib list-algos``.
         build: ``build(beta) -> AlgorithmConfig`` (beta None = the default).
         uses_beta: Whether ``--beta`` applies.
@@ -26,7 +29,7 @@ class AlgoVariant:
     base: str
     variant: str
     description: str
-    build: Callable[[float | None], MAPPOConfig]
+    build: Callable[[float | None], AlgorithmConfig]
     uses_beta: bool = False
 
 
@@ -79,6 +82,49 @@ ALGORITHMS: dict[str, AlgoVariant] = {
             "rsp-no-gate",
             "ablation: MAPPO-RSP without the weight network (shared + individual)",
             lambda beta: MAPPOConfig().rsp(gate="none"),
+        ),
+        AlgoVariant(
+            "qmix",
+            "qmix",
+            "shared+id",
+            "QMIX (pymarl2): shared GRU Q-network + agent-ID one-hot, QMIX mixer",
+            lambda beta: QMIXConfig().sharing("shared", agent_id_onehot=True),
+        ),
+        AlgoVariant(
+            "qmix-noid",
+            "qmix",
+            "shared",
+            "QMIX with a plain shared GRU Q-network, no agent ID",
+            lambda beta: QMIXConfig().sharing("shared", agent_id_onehot=False),
+        ),
+        AlgoVariant(
+            "qmix-rsp",
+            "qmix",
+            "rsp",
+            "QMIX-RSP: revised shared Q-network + preference loss",
+            lambda beta: QMIXConfig().rsp(**_rsp_kwargs(beta)),
+            uses_beta=True,
+        ),
+        AlgoVariant(
+            "qmix-rsp-nopref",
+            "qmix",
+            "rsp-no-pref",
+            "ablation: QMIX-RSP without the preference loss (beta = 0)",
+            lambda beta: QMIXConfig().rsp(beta=0.0),
+        ),
+        AlgoVariant(
+            "qmix-rsp-nogate",
+            "qmix",
+            "rsp-no-gate",
+            "ablation: QMIX-RSP without the weight network (shared + individual)",
+            lambda beta: QMIXConfig().rsp(gate="none"),
+        ),
+        AlgoVariant(
+            "vdn",
+            "qmix",
+            "vdn",
+            "VDN: QMIX's agent network (+ ID) with a sum mixer",
+            lambda beta: QMIXConfig().training(mixer=VDNMixer),
         ),
     ]
 }

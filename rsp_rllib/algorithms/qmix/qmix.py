@@ -1,0 +1,516 @@
+"""QMIXConfig / QMIX: pymarl2's fine-tuned QMIX on RLlib's new API stack, RSP a switch.
+
+QMIX (Rashid et al., 2018) learns one shared GRU Q-network for all agents and a
+monotonic mixer Q_tot = f(Q_1..Q_n; s) on the global state, trained end to end on
+the team reward with TD(lambda) targets from target networks. This implementation
+follows pymarl2's fine-tuned QMIX (Hu et al., 2021); ``.rsp(...)`` swaps the agent
+network for RSP's revised shared Q-network and adds beta * L_pre to the loss.
+
+Pieces (data flows one way):
+
+* ``QMIXEnvRunner``: vectorized envs, one batched GRU step per env step,
+  epsilon-greedy over available actions; returns whole ``JointEpisode``\\ s.
+* ``EpisodeReplayBuffer``: the last ``replay_capacity`` episodes; padded batches.
+* ``QMIXTorchLearner``: double-Q TD(lambda) loss through the mixer, one Adam over
+  agent network + mixer, global-norm clipping, target sync every
+  ``target_update_interval`` episodes.
+* Modules: the agent network (``"shared"``, ``SharedRecurrentQModule`` or
+  ``RSPRecurrentQModule``) and a learner-only ``"mixer"`` (``MixerModule``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from ray.rllib.algorithms.algorithm import Algorithm
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
+from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
+from ray.rllib.utils.annotations import override
+from ray.rllib.utils.metrics import (
+    ENV_RUNNER_RESULTS,
+    ENV_RUNNER_SAMPLING_TIMER,
+    LEARNER_RESULTS,
+    LEARNER_UPDATE_TIMER,
+    NUM_ENV_STEPS_SAMPLED_LIFETIME,
+    NUM_EPISODES_LIFETIME,
+    REPLAY_BUFFER_ADD_DATA_TIMER,
+    REPLAY_BUFFER_SAMPLE_TIMER,
+    SYNCH_WORKER_WEIGHTS_TIMER,
+    TIMERS,
+)
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.marl_config import MARLConfigMixin
+from rsp_rllib.algorithms.qmix.env_runner import QMIXEnvRunner
+from rsp_rllib.algorithms.qmix.qmix_learner import build_train_batch
+from rsp_rllib.algorithms.qmix.replay import (
+    TEAM_REWARDS,
+    EpisodeReplayBuffer,
+    JointEpisode,
+)
+from rsp_rllib.algorithms.wiring import EnvToModuleFactory
+from rsp_rllib.callbacks import RSPMetricsCallback
+from rsp_rllib.nn.mixers import Mixer, QMixer
+from rsp_rllib.rl_modules.q_networks import (
+    MixerModule,
+    RSPRecurrentQModule,
+    SharedRecurrentQModule,
+)
+
+#: Agent-network modes: the plain shared network or RSP's revised shared one.
+SHARING_MODES = ("shared", "rsp")
+
+
+class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
+    """Config of QMIX / VDN / QMIX-RSP. Defaults: pymarl2's fine-tuned QMIX.
+
+    Defaults (the one place they are set): GRU agent network, hidden 64, with the
+    agent-ID one-hot; ``QMixer`` (embed 32, hypernet hidden 64, abs weights,
+    state-dependent biases); double Q; TD(lambda) with lambda 0.6, gamma 0.99;
+    Adam lr 1e-3; gradient clip 10 (global norm over agent network + mixer);
+    epsilon 1.0 -> 0.05 linearly over 100k env steps; replay of 5000 whole
+    episodes; batches of 128 episodes; one update per 8 new episodes
+    (pymarl2's ``batch_size_run=8``); target networks copied every 200 episodes;
+    8 vectorized envs per env runner; team reward = mean over agents.
+
+    Example:
+        >>> from rsp_rllib.algorithms.qmix import QMIXConfig, VDNMixer
+        >>> config = (
+        ...     QMIXConfig()
+        ...     .task("builtin/distinct_roles")
+        ...     .training(mixer=VDNMixer)  # VDN instead of the QMIX mixer
+        ...     .rsp(beta=0.01)  # RSP's revised shared Q-network
+        ... )
+        >>> algo = config.build_algo()
+    """
+
+    def __init__(self, algo_class: type | None = None) -> None:
+        super().__init__(algo_class=algo_class or QMIX)
+        # RLlib settings with QMIX values.
+        self.lr = 1e-3
+        self.gamma = 0.99
+        self.grad_clip = 10.0
+        self.grad_clip_by = "global_norm"
+        self.num_env_runners = 0
+        self.num_envs_per_env_runner = 8
+        self.batch_mode = "complete_episodes"
+        self.min_sample_timesteps_per_iteration = 1000
+        self.env_runner_cls = QMIXEnvRunner
+        self.callbacks(RSPMetricsCallback)
+        self._init_marl()
+        # QMIX settings (``.training()``).
+        self.td_lambda = 0.6
+        self.double_q = True
+        self.mixer: type = QMixer
+        self.mixer_config: dict[str, Any] = {}
+        self.rnn_hidden_dim = 64
+        self.epsilon_start = 1.0
+        self.epsilon_finish = 0.05
+        self.epsilon_anneal_steps = 100_000
+        self.replay_capacity = 5000
+        self.train_batch_episodes = 128
+        self.episodes_per_update = 8
+        self.target_update_interval = 200
+        self.team_reward = "mean"
+        # Agent-network settings (``.sharing()`` / ``.rsp()``).
+        self.sharing_mode = "shared"
+        self.agent_id_onehot = True
+
+    def _needs_state(self) -> bool:
+        mixer = self.mixer
+        return not (
+            isinstance(mixer, type)
+            and issubclass(mixer, Mixer)
+            and not mixer.requires_state
+        )
+
+    # -- builder methods --------------------------------------------------------
+    @override(AlgorithmConfig)
+    def training(
+        self,
+        *,
+        td_lambda: float = NotProvided,
+        double_q: bool = NotProvided,
+        mixer: type = NotProvided,
+        mixer_config: dict[str, Any] = NotProvided,
+        rnn_hidden_dim: int = NotProvided,
+        epsilon_start: float = NotProvided,
+        epsilon_finish: float = NotProvided,
+        epsilon_anneal_steps: int = NotProvided,
+        replay_capacity: int = NotProvided,
+        train_batch_episodes: int = NotProvided,
+        episodes_per_update: float = NotProvided,
+        target_update_interval: int = NotProvided,
+        team_reward: str = NotProvided,
+        **kwargs: Any,
+    ) -> QMIXConfig:
+        """QMIX's training settings (plus RLlib's: ``lr``, ``gamma``, ``grad_clip``).
+
+        Args:
+            td_lambda: Lambda of the TD(lambda) targets, in [0, 1].
+            double_q: Select the target action with the online network.
+            mixer: A ``rsp_rllib.nn.mixers.Mixer`` subclass: ``QMixer`` (QMIX) or
+                ``VDNMixer`` (VDN), or your own (constructor
+                ``(n_agents, state_dim, **mixer_config)``).
+            mixer_config: Keyword arguments of the mixer, e.g.
+                ``{"embed_dim": 32, "hypernet_hidden": 64}`` for ``QMixer``.
+            rnn_hidden_dim: Width of the agent network's fc layer and GRU.
+            epsilon_start: Exploration rate at env step 0.
+            epsilon_finish: Exploration rate after the anneal.
+            epsilon_anneal_steps: Env steps of the linear anneal.
+            replay_capacity: Whole episodes kept in the replay buffer.
+            train_batch_episodes: Episodes per gradient update.
+            episodes_per_update: New episodes sampled per gradient update (may be
+                fractional: 0.5 = two updates per episode).
+            target_update_interval: Episodes between target-network copies.
+            team_reward: "mean" or "sum" over agents of their rewards.
+        """
+        super().training(**kwargs)
+        given = {
+            "td_lambda": td_lambda,
+            "double_q": double_q,
+            "mixer": mixer,
+            "mixer_config": mixer_config,
+            "rnn_hidden_dim": rnn_hidden_dim,
+            "epsilon_start": epsilon_start,
+            "epsilon_finish": epsilon_finish,
+            "epsilon_anneal_steps": epsilon_anneal_steps,
+            "replay_capacity": replay_capacity,
+            "train_batch_episodes": train_batch_episodes,
+            "episodes_per_update": episodes_per_update,
+            "target_update_interval": target_update_interval,
+            "team_reward": team_reward,
+        }
+        for key, value in given.items():
+            if value is not NotProvided:
+                setattr(self, key, dict(value) if key == "mixer_config" else value)
+        if mixer is not NotProvided:
+            _check_mixer(mixer)
+            if self.task_name is not None:
+                self.env_config = self._wrapper_config()
+        return self
+
+    def sharing(
+        self,
+        mode: str = NotProvided,
+        *,
+        agent_id_onehot: bool = NotProvided,
+        agent_ids: list[Any] = NotProvided,
+    ) -> QMIXConfig:
+        """The agent network.
+
+        Args:
+            mode: "shared" (one GRU Q-network) or "rsp" (prefer ``.rsp(...)``).
+            agent_id_onehot: Feed the agent-ID one-hot to the shared network
+                (pymarl2's default; False for the "no ID" baseline).
+            agent_ids: Ordered agent ids; default: the env's ``possible_agents``.
+        """
+        if mode is not NotProvided:
+            if mode not in SHARING_MODES:
+                raise ValueError(
+                    f"QMIX sharing mode must be one of {SHARING_MODES}, got {mode!r}"
+                )
+            if mode == "rsp" and self.rsp_options is None:
+                self._rsp_update()
+            if mode != "rsp":
+                self._rsp_disable()
+            self.sharing_mode = mode
+        if agent_id_onehot is not NotProvided:
+            self.agent_id_onehot = bool(agent_id_onehot)
+        if agent_ids is not NotProvided:
+            self.agent_ids = list(agent_ids)
+        return self
+
+    def rsp(
+        self,
+        *,
+        enabled: bool = True,
+        beta: float = NotProvided,
+        gate: str = NotProvided,
+        tau: float | None = NotProvided,
+        gamma: float = NotProvided,
+        share_trunk: bool = NotProvided,
+        shared_agent_id: bool = NotProvided,
+        tau_window: int = NotProvided,
+        gate_hidden: list[int] = NotProvided,
+    ) -> QMIXConfig:
+        """Revise the shared Q-network with RSP (see ``RSPOptions`` for each option).
+
+        ``enabled=False`` goes back to the plain shared network.
+        """
+        if not enabled:
+            return self.sharing("shared")
+        self._rsp_update(
+            beta=beta,
+            gate=gate,
+            tau=tau,
+            gamma=gamma,
+            share_trunk=share_trunk,
+            shared_agent_id=shared_agent_id,
+            tau_window=tau_window,
+            gate_hidden=gate_hidden,
+        )
+        self.sharing_mode = "rsp"
+        return self
+
+    # -- validation -------------------------------------------------------------
+    @override(AlgorithmConfig)
+    def validate(self) -> None:
+        super().validate()
+        _check_mixer(self.mixer)
+        if not isinstance(self.mixer_config, dict):
+            raise ValueError(f"mixer_config must be a dict, got {self.mixer_config!r}")
+        _check_range("td_lambda", self.td_lambda, 0.0, 1.0)
+        _check_range("gamma", self.gamma, 0.0, 1.0)
+        _check_range("epsilon_start", self.epsilon_start, 0.0, 1.0)
+        _check_range("epsilon_finish", self.epsilon_finish, 0.0, 1.0)
+        if self.epsilon_finish > self.epsilon_start:
+            raise ValueError(
+                f"epsilon schedule must not increase: epsilon_finish="
+                f"{self.epsilon_finish} > epsilon_start={self.epsilon_start}"
+            )
+        for name in (
+            "epsilon_anneal_steps",
+            "replay_capacity",
+            "train_batch_episodes",
+            "target_update_interval",
+            "rnn_hidden_dim",
+        ):
+            value = getattr(self, name)
+            minimum = 0 if name == "epsilon_anneal_steps" else 1
+            if not (isinstance(value, (int, np.integer)) and value >= minimum):
+                raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+        if self.train_batch_episodes > self.replay_capacity:
+            raise ValueError(
+                f"train_batch_episodes={self.train_batch_episodes} is larger than the "
+                f"replay buffer's capacity replay_capacity={self.replay_capacity}"
+            )
+        if not (
+            isinstance(self.episodes_per_update, (int, float))
+            and math.isfinite(self.episodes_per_update)
+            and self.episodes_per_update > 0
+        ):
+            raise ValueError(
+                f"episodes_per_update must be a number > 0, got "
+                f"{self.episodes_per_update!r}"
+            )
+        if self.team_reward not in TEAM_REWARDS:
+            raise ValueError(
+                f"team_reward must be one of {TEAM_REWARDS}, got {self.team_reward!r}"
+            )
+        if self.sharing_mode not in SHARING_MODES:
+            raise ValueError(
+                f"QMIX sharing mode must be one of {SHARING_MODES}, got "
+                f"{self.sharing_mode!r}"
+            )
+        if (self.sharing_mode == "rsp") != (self.rsp_options is not None):
+            raise ValueError(
+                f"sharing mode {self.sharing_mode!r} and RSP options "
+                f"{self.rsp_options} disagree: use .rsp(...) / .rsp(enabled=False)"
+            )
+        if self.num_learners > 1:
+            raise ValueError(
+                f"QMIX supports num_learners 0 or 1, got {self.num_learners} (the "
+                "joint episode batch is not sharded across learners)"
+            )
+        if self.batch_mode != "complete_episodes":
+            raise ValueError(
+                "QMIX replays whole episodes: batch_mode must be 'complete_episodes', "
+                f"got {self.batch_mode!r}"
+            )
+        self._validate_marl()
+
+    # -- what the algorithm is built from --------------------------------------
+    def module_class_and_config(self) -> tuple[type, dict[str, Any]]:
+        """The agent-network RLModule class and its model_config."""
+        model_config: dict[str, Any] = {
+            "n_agents": len(self.get_agent_ids()),
+            "hidden": int(self.rnn_hidden_dim),
+            "agent_id_onehot": self.agent_id_onehot,
+            "epsilon_start": float(self.epsilon_start),
+            "epsilon_finish": float(self.epsilon_finish),
+            "epsilon_anneal_steps": int(self.epsilon_anneal_steps),
+        }
+        if self.sharing_mode == "rsp":
+            return RSPRecurrentQModule, {
+                **model_config,
+                **self.rsp_options.model_config(),
+            }
+        return SharedRecurrentQModule, model_config
+
+    @override(AlgorithmConfig)
+    def get_default_rl_module_spec(self) -> RLModuleSpec:
+        module_class, model_config = self.module_class_and_config()
+        return RLModuleSpec(module_class=module_class, model_config=model_config)
+
+    @override(AlgorithmConfig)
+    def get_multi_rl_module_spec(self, *, inference_only: bool = False, **kwargs):
+        """The agent network plus, for learners, the learner-only mixer module."""
+        spec: MultiRLModuleSpec = super().get_multi_rl_module_spec(
+            inference_only=inference_only, **kwargs
+        )
+        if inference_only or C.MIXER_MODULE_ID in spec.rl_module_specs:
+            return spec
+        agent_spec = spec.rl_module_specs[C.SHARED_MODULE_ID]
+        obs_space = agent_spec.observation_space
+        if self.mixer.requires_state:
+            if not (
+                isinstance(obs_space, gym.spaces.Dict)
+                and C.STATE_KEY in obs_space.spaces
+            ):
+                raise ValueError(
+                    f"the {self.mixer.__name__} mixer needs the global state, but the "
+                    f"agents' observation space has none: {obs_space}. Use a task "
+                    "whose env implements state() (RSPMultiAgentEnv with_state=True) "
+                    "or a mixer that reads no state (VDNMixer)"
+                )
+            state_space = obs_space[C.STATE_KEY]
+        else:
+            state_space = gym.spaces.Box(-np.inf, np.inf, (0,), np.float32)
+        spec.add_modules(
+            {
+                C.MIXER_MODULE_ID: RLModuleSpec(
+                    module_class=MixerModule,
+                    observation_space=state_space,
+                    action_space=agent_spec.action_space,
+                    learner_only=True,
+                    model_config={
+                        "mixer_class": self.mixer,
+                        "n_agents": len(self.get_agent_ids()),
+                        "mixer_config": dict(self.mixer_config),
+                    },
+                )
+            }
+        )
+        return spec
+
+    @override(AlgorithmConfig)
+    def get_default_learner_class(self) -> type:
+        from rsp_rllib.algorithms.qmix.torch.qmix_torch_learner import QMIXTorchLearner
+
+        return QMIXTorchLearner
+
+    @override(AlgorithmConfig)
+    def build_env_to_module_connector(self, env=None, spaces=None, device=None):
+        # QMIXEnvRunner builds the module input itself; the pipeline (agent index
+        # first) serves RLlib's generic MultiAgentEnvRunner and space inference.
+        user = self._env_to_module_connector
+        try:
+            self._env_to_module_connector = EnvToModuleFactory(
+                self.get_agent_ids(), user
+            )
+            return super().build_env_to_module_connector(env, spaces, device)
+        finally:
+            self._env_to_module_connector = user
+
+
+class QMIX(Algorithm):
+    """QMIX / VDN / QMIX-RSP: sample whole episodes, replay them, train, sync.
+
+    One ``training_step``: each env runner plays one episode per env; the
+    episodes go into the replay buffer; once it holds ``train_batch_episodes``
+    episodes, one gradient update per ``episodes_per_update`` new episodes; then
+    the agent network's weights go to the env runners.
+    """
+
+    @classmethod
+    @override(Algorithm)
+    def get_default_config(cls) -> QMIXConfig:
+        return QMIXConfig()
+
+    @override(Algorithm)
+    def setup(self, config: Any) -> None:
+        # Small networks: extra intra-op threads only add overhead (measured).
+        torch.set_num_threads(1)
+        super().setup(config)
+        self.replay = EpisodeReplayBuffer(
+            self.config.replay_capacity,
+            team_reward=self.config.team_reward,
+            seed=self.config.seed,
+        )
+        self._agent_ids = self.config.get_agent_ids()
+        self._updates_owed = 0.0
+
+    @override(Algorithm)
+    def training_step(self) -> None:
+        config = self.config
+        with self.metrics.log_time((TIMERS, ENV_RUNNER_SAMPLING_TIMER)):
+            episodes, runner_results = synchronous_parallel_sample(
+                worker_set=self.env_runner_group,
+                concat=True,
+                sample_timeout_s=config.sample_timeout_s,
+                _uses_new_env_runners=True,
+                _return_metrics=True,
+            )
+        self.metrics.aggregate(runner_results, key=ENV_RUNNER_RESULTS)
+        with self.metrics.log_time((TIMERS, REPLAY_BUFFER_ADD_DATA_TIMER)):
+            finished = [e for e in episodes if isinstance(e, JointEpisode) or e.is_done]
+            added = self.replay.add(finished, agent_ids=self._agent_ids)
+        self.metrics.log_value(
+            (C.REPLAY_RESULTS, C.REPLAY_NUM_EPISODES), len(self.replay), window=1
+        )
+        if len(self.replay) < config.train_batch_episodes:
+            return
+        self._updates_owed += added / config.episodes_per_update
+        n_updates = int(self._updates_owed)
+        self._updates_owed -= n_updates
+        timesteps = {
+            NUM_ENV_STEPS_SAMPLED_LIFETIME: self.metrics.peek(
+                (ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME), default=0
+            ),
+            NUM_EPISODES_LIFETIME: self.replay.num_added,
+        }
+        for _ in range(n_updates):
+            with self.metrics.log_time((TIMERS, REPLAY_BUFFER_SAMPLE_TIMER)):
+                batch = build_train_batch(
+                    self.replay.sample(config.train_batch_episodes)
+                )
+            with self.metrics.log_time((TIMERS, LEARNER_UPDATE_TIMER)):
+                learner_results = self.learner_group.update(
+                    batch=batch, timesteps=timesteps
+                )
+            self.metrics.aggregate(learner_results, key=LEARNER_RESULTS)
+        if n_updates:
+            with self.metrics.log_time((TIMERS, SYNCH_WORKER_WEIGHTS_TIMER)):
+                self.env_runner_group.sync_weights(
+                    from_worker_or_learner_group=self.learner_group,
+                    policies=[C.SHARED_MODULE_ID],
+                    inference_only=True,
+                )
+
+    @override(Algorithm)
+    def get_state(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
+        state = super().get_state(*args, **kwargs)
+        # The replay buffer itself is not checkpointed (up to 5000 episodes).
+        state["qmix"] = {
+            "updates_owed": self._updates_owed,
+            "episodes_added": self.replay.num_added,
+        }
+        return state
+
+    @override(Algorithm)
+    def set_state(self, state: dict[str, Any]) -> None:
+        own = state.get("qmix")
+        super().set_state(state)
+        if own is not None:
+            self._updates_owed = float(own["updates_owed"])
+            self.replay.num_added = int(own["episodes_added"])
+
+
+def _check_mixer(mixer: Any) -> None:
+    if not (isinstance(mixer, type) and issubclass(mixer, Mixer)):
+        raise ValueError(
+            f"unknown mixer {mixer!r}: pass a subclass of rsp_rllib.nn.mixers.Mixer "
+            "(the class, e.g. QMixer or VDNMixer, not a string or an instance)"
+        )
+
+
+def _check_range(name: str, value: Any, low: float, high: float) -> None:
+    if not (isinstance(value, (int, float)) and low <= value <= high):
+        raise ValueError(f"{name} must be a number in [{low}, {high}], got {value!r}")

@@ -1,0 +1,166 @@
+"""Framework-agnostic QMIX learner logic: target syncing, train batch, running tau.
+
+The torch loss lives in ``torch/qmix_torch_learner.py``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.learner.learner import Learner
+from ray.rllib.core.learner.utils import update_target_network
+from ray.rllib.core.rl_module.apis import TargetNetworkAPI
+from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
+from ray.rllib.utils.annotations import override
+from ray.rllib.utils.metrics import (
+    NUM_ENV_STEPS_SAMPLED_LIFETIME,
+    NUM_EPISODES_LIFETIME,
+)
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.qmix import replay as R
+
+#: Key of the QMIX learner's own state inside ``Learner.get_state()``.
+_STATE_KEY = "qmix_learner"
+
+
+def build_train_batch(sample: dict[str, np.ndarray]) -> MultiAgentBatch:
+    """The learner's joint train batch from ``EpisodeReplayBuffer.sample()``.
+
+    One row per episode under the agent module id (see ``rsp_rllib.constants``):
+    ``Columns.OBS`` ``{OBS_KEY: [B, T+1, n, L], ACTION_MASK_KEY: [B, T+1, n, A]}``,
+    ``STATE_KEY`` ``[B, T+1, S]`` (when stored), ``Columns.ACTIONS`` ``[B, T, n]``,
+    ``Columns.REWARDS`` ``[B, T]``, ``Columns.TERMINATEDS`` ``[B, T]``,
+    ``Columns.LOSS_MASK`` ``[B, T]`` and ``rsp_obs_similarity`` ``[B, T+1]``.
+    """
+    data: dict[str, Any] = {
+        Columns.OBS: {C.OBS_KEY: sample[R.OBS], C.ACTION_MASK_KEY: sample[R.AVAIL]},
+        Columns.ACTIONS: sample[R.ACTIONS],
+        Columns.REWARDS: sample[R.REWARD],
+        Columns.TERMINATEDS: sample[R.TERMINATED],
+        Columns.LOSS_MASK: sample[R.FILLED],
+        C.OBS_SIMILARITY: sample[R.OBS_SIM],
+    }
+    if R.STATE in sample:
+        data[C.STATE_KEY] = sample[R.STATE]
+    return MultiAgentBatch(
+        {C.SHARED_MODULE_ID: SampleBatch(data)},
+        env_steps=int(sample[R.LENGTHS].sum()),
+    )
+
+
+class RunningMedian:
+    """Median of the last ``window`` values pushed (RSP's default tau).
+
+    Args:
+        window: How many recent values count.
+    """
+
+    def __init__(self, window: int) -> None:
+        if window < 1:
+            raise ValueError(f"tau_window must be >= 1, got {window!r}")
+        self._history = np.zeros(window, np.float64)
+        self._count = 0
+
+    def push(self, values: np.ndarray) -> None:
+        cap = self._history.shape[0]
+        values = np.asarray(values, np.float64).reshape(-1)[-cap:]
+        pos = (self._count + np.arange(values.shape[0])) % cap
+        self._history[pos] = values
+        self._count += values.shape[0]
+
+    def value(self) -> float:
+        filled = min(self._count, self._history.shape[0])
+        if filled == 0:
+            raise RuntimeError("running median requested before any value was pushed")
+        return float(np.median(self._history[:filled]))
+
+    def get_state(self) -> dict[str, Any]:
+        return {"history": self._history.copy(), "count": self._count}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self._history = np.asarray(state["history"], np.float64).copy()
+        self._count = int(state["count"])
+
+
+class QMIXLearner(Learner):
+    """Creates and syncs target networks; keeps the RSP threshold tau.
+
+    Target networks (agent network and mixer, both ``TargetNetworkAPI``) are
+    copied from the main networks every ``config.target_update_interval`` episodes
+    sampled (pymarl's rule, counted from ``timesteps[NUM_EPISODES_LIFETIME]`` that
+    ``QMIX.training_step`` passes to ``update()``).
+    """
+
+    @override(Learner)
+    def build(self) -> None:
+        super().build()
+        self.module.foreach_module(
+            lambda mid, mod: (
+                mod.make_target_networks()
+                if isinstance(mod, TargetNetworkAPI)
+                else None
+            )
+        )
+        self._last_target_update_episode = 0
+        self._num_target_updates = 0
+        self._tau_median = RunningMedian(self._rsp_tau_window())
+
+    def _rsp_tau_window(self) -> int:
+        from rsp_rllib.algorithms.rsp_options import RSPOptions
+
+        options = RSPOptions.from_algorithm_config(self.config)
+        return 10_000 if options is None else options.tau_window
+
+    @override(Learner)
+    def rl_module_required_apis(self) -> list[type]:
+        return [TargetNetworkAPI]
+
+    def update_target_networks(self) -> None:
+        """Copies every main network into its target (tau = 1)."""
+        for mid in self.module.keys():
+            module = self.module[mid].unwrapped()
+            if isinstance(module, TargetNetworkAPI):
+                for main, target in module.get_target_network_pairs():
+                    update_target_network(main_net=main, target_net=target, tau=1.0)
+        self._num_target_updates += 1
+
+    @override(Learner)
+    def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
+        super().after_gradient_based_update(timesteps=timesteps)
+        episodes = int(timesteps.get(NUM_EPISODES_LIFETIME, 0))
+        interval = self.config.target_update_interval
+        if episodes - self._last_target_update_episode >= interval:
+            self.update_target_networks()
+            self._last_target_update_episode = episodes
+        module = self.module[C.SHARED_MODULE_ID].unwrapped()
+        env_steps = timesteps.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0) or 0
+        self.metrics.log_dict(
+            {
+                C.EPSILON: module.epsilon_at(env_steps),
+                C.NUM_TARGET_UPDATES: self._num_target_updates,
+            },
+            key=C.SHARED_MODULE_ID,
+            window=1,
+        )
+
+    @override(Learner)
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        state[_STATE_KEY] = {
+            "last_target_update_episode": self._last_target_update_episode,
+            "num_target_updates": self._num_target_updates,
+            "tau_median": self._tau_median.get_state(),
+        }
+        return state
+
+    @override(Learner)
+    def set_state(self, state: dict) -> None:
+        own = state.get(_STATE_KEY)
+        super().set_state({k: v for k, v in state.items() if k != _STATE_KEY})
+        if own is not None:
+            self._last_target_update_episode = int(own["last_target_update_episode"])
+            self._num_target_updates = int(own["num_target_updates"])
+            self._tau_median.set_state(own["tau_median"])

@@ -1,0 +1,242 @@
+"""QMIX's loss in torch (pymarl2's learner, in order), plus RSP's beta * L_pre.
+
+masks -> Q of taken actions -> double-Q target (argmax of the online network over
+available actions, evaluated by the target network) -> mix (online and target
+mixer on the state) -> TD(lambda) targets -> masked MSE -> (RSP) preference loss.
+Gradient clipping (global norm over agent network and mixer together) and the
+optimizer step are RLlib's; target syncing is ``QMIXLearner``'s.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.learner.learner import Learner
+from ray.rllib.core.learner.torch.torch_learner import TorchLearner
+from ray.rllib.utils.annotations import override
+from ray.rllib.utils.typing import ModuleID, TensorType
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.mappo.mappo_learner import preference_loss
+from rsp_rllib.algorithms.qmix.qmix_learner import QMIXLearner
+from rsp_rllib.algorithms.rsp_options import RSPOptions
+from rsp_rllib.nn.action_selection import masked_argmax
+from rsp_rllib.nn.smooth_step import smooth_step
+
+
+def td_lambda_targets(
+    rewards: torch.Tensor,
+    terminated: torch.Tensor,
+    filled: torch.Tensor,
+    target_qs: torch.Tensor,
+    gamma: float,
+    td_lambda: float,
+) -> torch.Tensor:
+    """TD(lambda) returns of padded episodes; truncation bootstraps, termination not.
+
+    pymarl2's ``build_td_lambda_targets``, with the end of each episode handled per
+    episode rather than at the batch's last index:
+
+        G_t = r_t + gamma * (1 - term_t) * ((1 - lambda) * Q_{t+1} + lambda * G'_{t+1})
+
+    where ``G'_{t+1} = G_{t+1}`` while step t+1 belongs to the episode and
+    ``Q_{t+1}`` after its last step, so the last step of a truncated episode
+    bootstraps fully from the value of its final observation,
+    ``G = r + gamma * Q_T``, and that of a terminated episode gets ``G = r``.
+
+    Args:
+        rewards: ``[B, T]`` team rewards.
+        terminated: ``[B, T]``, 1.0 at a terminal step (never at a truncation).
+        filled: ``[B, T]``, 1.0 where the episode has a step.
+        target_qs: ``[B, T+1]`` target Q_tot of each step's observation (index
+            ``len(episode)`` is the final observation).
+        gamma: Discount.
+        td_lambda: Lambda in [0, 1] (0: one-step targets, 1: Monte-Carlo with
+            bootstrap at truncation).
+
+    Returns:
+        ``[B, T]`` targets (0 on padding).
+    """
+    b, t = rewards.shape
+    if (
+        target_qs.shape != (b, t + 1)
+        or terminated.shape != (b, t)
+        or filled.shape
+        != (
+            b,
+            t,
+        )
+    ):
+        raise ValueError(
+            f"td_lambda_targets: expected rewards/terminated/filled [B, T] and "
+            f"target_qs [B, T+1], got {tuple(rewards.shape)}, "
+            f"{tuple(terminated.shape)}, {tuple(filled.shape)}, "
+            f"{tuple(target_qs.shape)}"
+        )
+    out = torch.zeros_like(rewards)
+    nxt = target_qs[:, t]
+    for s in range(t - 1, -1, -1):
+        cont = (1.0 - td_lambda) * target_qs[:, s + 1] + td_lambda * nxt
+        g = rewards[:, s] + gamma * (1.0 - terminated[:, s]) * cont
+        out[:, s] = g * filled[:, s]
+        nxt = torch.where(filled[:, s] > 0, g, target_qs[:, s])
+    return out
+
+
+class QMIXTorchLearner(QMIXLearner, TorchLearner):
+    """The QMIX / QMIX-RSP loss on the joint train batch (``build_train_batch``)."""
+
+    @override(TorchLearner)
+    def configure_optimizers(self) -> None:
+        # One Adam over the agent network and the mixer, as pymarl2 does, so that
+        # the gradient clipping (per optimizer) acts on their joint norm.
+        params = list(self.get_parameters(self.module[C.SHARED_MODULE_ID]))
+        if C.MIXER_MODULE_ID in self.module.keys():
+            params += list(self.get_parameters(self.module[C.MIXER_MODULE_ID]))
+        self.register_optimizer(
+            module_id=C.SHARED_MODULE_ID,
+            optimizer=torch.optim.Adam(params),
+            params=params,
+            lr_or_lr_schedule=self.config.lr,
+        )
+
+    @override(Learner)
+    def compute_loss_for_module(
+        self,
+        *,
+        module_id: ModuleID,
+        config: Any,
+        batch: dict[str, Any],
+        fwd_out: dict[str, TensorType],
+    ) -> TensorType:
+        if module_id != C.SHARED_MODULE_ID:
+            raise ValueError(
+                f"QMIX trains one agent module {C.SHARED_MODULE_ID!r}; got a batch for "
+                f"{module_id!r}"
+            )
+        mixer = self.module[C.MIXER_MODULE_ID].unwrapped()
+        q = fwd_out[C.Q_VALUES]  # [B, T+1, n, A]
+        actions = batch[Columns.ACTIONS].long()  # [B, T, n]
+        mask = batch[Columns.LOSS_MASK].to(q.dtype)  # [B, T]
+        state = batch.get(C.STATE_KEY)  # [B, T+1, S] or None
+        t = actions.shape[1]
+
+        chosen = q[:, :t].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # [B, T, n]
+        targets = self.compute_targets(batch=batch, q_online=q, config=config)
+        q_tot = mixer.forward_train(
+            {
+                C.AGENT_QS: chosen,
+                C.STATE_KEY: None if state is None else state[:, :t],
+            }
+        )[C.Q_TOT]  # [B, T]
+        td = (q_tot - targets) * mask
+        n_valid = mask.sum().clamp(min=1.0)
+        loss = (td**2).sum() / n_valid
+
+        stats = {
+            C.QMIX_LOSS: loss.detach(),
+            C.TD_ERROR_ABS: td.detach().abs().sum() / n_valid,
+            C.Q_TAKEN_MEAN: (q_tot.detach() * mask).sum() / n_valid,
+            C.TARGET_MEAN: (targets * mask).sum() / n_valid,
+        }
+        if C.GATE in fwd_out:
+            loss = loss + self._rsp_loss(
+                module_id, config, batch, fwd_out[C.GATE][:, :t], mask, stats
+            )
+        self.metrics.log_dict(stats, key=module_id, window=1)
+        return loss
+
+    @torch.no_grad()
+    def compute_targets(
+        self, *, batch: dict[str, Any], q_online: torch.Tensor, config: Any
+    ) -> torch.Tensor:
+        """TD(lambda) targets ``[B, T]`` of the joint train batch (no gradient).
+
+        The greedy next action is the argmax over *available* actions of the online
+        Q-values (double Q) or of the target ones; the target agent network
+        evaluates it and the target mixer mixes it on the state.
+
+        Args:
+            batch: The joint train batch (``build_train_batch``), as tensors.
+            q_online: The online agent network's ``q_values`` ``[B, T+1, n, A]``.
+            config: The algorithm config (``double_q``, ``gamma``, ``td_lambda``).
+        """
+        agent = self.module[C.SHARED_MODULE_ID].unwrapped()
+        mixer = self.module[C.MIXER_MODULE_ID].unwrapped()
+        avail = batch[Columns.OBS][C.ACTION_MASK_KEY]  # [B, T+1, n, A]
+        rewards = batch[Columns.REWARDS]
+        target_q = agent.forward_target(batch)[C.Q_VALUES]  # [B, T+1, n, A]
+        select_from = q_online.detach() if config.double_q else target_q
+        best = masked_argmax(select_from, avail)  # [B, T+1, n]
+        target_max = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
+        target_tot = mixer.forward_target(
+            {C.AGENT_QS: target_max, C.STATE_KEY: batch.get(C.STATE_KEY)}
+        )[C.Q_TOT]  # [B, T+1]
+        return td_lambda_targets(
+            rewards,
+            batch[Columns.TERMINATEDS].to(rewards.dtype),
+            batch[Columns.LOSS_MASK].to(rewards.dtype),
+            target_tot,
+            config.gamma,
+            config.td_lambda,
+        )
+
+    def _rsp_loss(
+        self,
+        module_id: ModuleID,
+        config: Any,
+        batch: dict[str, Any],
+        gate: torch.Tensor,
+        mask: torch.Tensor,
+        stats: dict[str, Any],
+    ) -> torch.Tensor:
+        """beta * L_pre with T^t = smooth_step(tau - os^t) (no gradient through T).
+
+        Args:
+            gate: g ``[B, T, n]``.
+            mask: ``[B, T]`` valid steps.
+        """
+        options = RSPOptions.from_algorithm_config(config)
+        if options is None:
+            raise ValueError(
+                f"module {module_id!r} has an RSP gate but the config has no RSP "
+                f"options under learner_config_dict[{C.RSP_LEARNER_CONFIG_KEY!r}]; "
+                "build the config with QMIXConfig().rsp(...)"
+            )
+        t = gate.shape[1]
+        n = gate.shape[2]
+        os_t = batch[C.OBS_SIMILARITY][:, :t].to(gate.dtype)  # [B, T]
+        valid = mask > 0
+        if options.tau is None:
+            self._tau_median.push(os_t[valid].detach().cpu().numpy())
+            tau = self._tau_median.value()
+        else:
+            tau = float(options.tau)
+        with torch.no_grad():
+            target = smooth_step(tau - os_t, options.gamma)  # [B, T]
+        rows = valid.unsqueeze(-1).expand_as(gate)
+        l_pre = preference_loss(
+            gate.reshape(-1),
+            target.unsqueeze(-1).expand_as(gate).reshape(-1),
+            n,
+            rows.reshape(-1),
+        )
+        with torch.no_grad():
+            w = rows.to(gate.dtype)
+            total = w.sum().clamp(min=1.0)
+            per_agent = (gate * w).sum((0, 1)) / w.sum((0, 1)).clamp(min=1.0)
+            n_valid = mask.sum().clamp(min=1.0)
+            stats.update(
+                {
+                    C.PREF_LOSS: l_pre.detach(),
+                    C.GATE_MEAN: (gate * w).sum() / total,
+                    C.PREF_TARGET_MEAN: (target * mask).sum() / n_valid,
+                    C.PREF_TAU_MEAN: tau,
+                    C.OBS_SIM_MEAN: (os_t * mask).sum() / n_valid,
+                }
+            )
+            for i in range(n):
+                stats[C.GATE_MEAN_AGENT.format(i)] = per_agent[i]
+        return options.beta * l_pre

@@ -1,0 +1,337 @@
+"""Recurrent agent Q-network RLModules for QMIX-style learners, and the mixer module.
+
+* :class:`SharedRecurrentQModule`: pymarl2's shared GRU Q-network (optionally fed
+  the agent-ID one-hot).
+* :class:`RSPRecurrentQModule`: RSP's revised shared Q-network, same inputs and
+  outputs.
+* :class:`MixerModule`: a learner-only module holding a
+  :class:`~rsp_rllib.nn.mixers.Mixer` (QMIX's hypernetwork mixer, VDN's sum, ...).
+
+The agent modules implement RLlib's ``TargetNetworkAPI`` (the learner creates and
+syncs the target copy) and ``InferenceOnlyAPI`` (env runners never hold it).
+
+Layouts:
+
+* Inference / exploration (env runners): one row per (env, agent).
+  ``Columns.OBS`` = ``{OBS_KEY: [B, L], ACTION_MASK_KEY: [B, A]}`` (a plain Box
+  ``[B, L]`` works too; either may carry a time rank of 1, ``[B, 1, ...]``),
+  ``rsp_agent_index`` ``[B]`` (``AgentIndexConnector``) and ``Columns.STATE_IN``
+  ``{"h": [B, H], ...}`` (default: the initial state). Returns ``Columns.ACTIONS``
+  ``[B]`` and ``Columns.STATE_OUT``. ``forward_inference`` is greedy over the
+  available actions; ``forward_exploration(batch, t=env_steps)`` is epsilon-greedy
+  with epsilon linear from ``epsilon_start`` to ``epsilon_finish`` over
+  ``epsilon_anneal_steps`` env steps, random actions drawn among available ones.
+* Train / target (learner): joint, one row per episode with all agents aligned,
+  ``Columns.OBS`` = ``{OBS_KEY: [B, T, n, L], ACTION_MASK_KEY: [B, T, n, A]}``;
+  the agents are folded into the batch (agent j of the n axis has index j), the
+  GRU runs over T from the initial state. Returns ``q_values`` ``[B, T, n, A]``
+  (unmasked) and, with a weight network, ``rsp_gate`` ``[B, T, n]``.
+
+``model_config`` keys: ``n_agents`` (required), ``hidden`` (GRU width, 64),
+``agent_id_onehot`` (True), ``epsilon_start`` (1.0), ``epsilon_finish`` (0.05),
+``epsilon_anneal_steps`` (100_000), and for RSP ``gate`` ("learned" | "none"),
+``gate_hidden`` ([32]), ``share_trunk`` (False). RLlib's ``DefaultModelConfig``
+keys are accepted and ignored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import gymnasium as gym
+import torch
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.learner.utils import make_target_network
+from ray.rllib.core.rl_module.apis import InferenceOnlyAPI, TargetNetworkAPI
+from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+from ray.rllib.core.rl_module.rl_module import RLModule
+from ray.rllib.core.rl_module.torch import TorchRLModule
+from ray.rllib.utils.annotations import override
+from torch import nn
+
+from rsp_rllib import constants as C
+from rsp_rllib.nn.action_selection import epsilon_greedy, linear_epsilon
+from rsp_rllib.nn.mixers import Mixer
+from rsp_rllib.nn.recurrent import RecurrentQNetwork, RSPRecurrentQNetwork
+
+_DEFAULTS: dict[str, Any] = {
+    "hidden": 64,
+    "agent_id_onehot": True,
+    "epsilon_start": 1.0,
+    "epsilon_finish": 0.05,
+    "epsilon_anneal_steps": 100_000,
+    "gate": "learned",
+    "gate_hidden": [32],
+    "share_trunk": False,
+}
+_RLLIB_MODEL_KEYS = {f.name for f in dataclasses.fields(DefaultModelConfig)}
+_GATES = ("learned", "none")
+
+
+def _flat_dim(space: gym.Space, what: str) -> int:
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+        raise ValueError(f"{what} must be a 1-D Box, got {space}")
+    return int(space.shape[0])
+
+
+class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
+    """Base class: spaces, layouts, action selection, target network.
+
+    Subclasses implement ``_build_net() -> nn.Module`` returning a network with the
+    interface of :class:`~rsp_rllib.nn.recurrent.RecurrentQNetwork`.
+    """
+
+    def _needs_agent_index(self) -> bool:
+        """Whether the network reads ``rsp_agent_index`` (else it may be absent)."""
+        return bool(self.cfg["agent_id_onehot"])
+
+    @override(TorchRLModule)
+    def setup(self) -> None:
+        given = dict(self.model_config or {})
+        unknown = set(given) - set(_DEFAULTS) - {"n_agents"} - _RLLIB_MODEL_KEYS
+        if unknown:
+            raise ValueError(
+                f"{type(self).__name__}: unknown model_config keys {sorted(unknown)}; "
+                f"expected keys of {sorted([*_DEFAULTS, 'n_agents'])}"
+            )
+        cfg = {**_DEFAULTS, **{k: v for k, v in given.items() if k in _DEFAULTS}}
+        n_agents = given.get("n_agents")
+        if not (isinstance(n_agents, int) and n_agents >= 1):
+            raise ValueError(
+                f"{type(self).__name__}: model_config['n_agents'] must be a positive "
+                f"int, got {n_agents!r}"
+            )
+        if not (isinstance(cfg["hidden"], int) and cfg["hidden"] >= 1):
+            raise ValueError(f"hidden must be an int >= 1, got {cfg['hidden']!r}")
+        self.cfg = cfg
+        self.n_agents = n_agents
+        if not isinstance(self.action_space, gym.spaces.Discrete):
+            raise ValueError(
+                f"{type(self).__name__} supports Discrete action spaces only, got "
+                f"{self.action_space}"
+            )
+        self.n_actions = int(self.action_space.n)
+        space = self.observation_space
+        self._dict_obs = isinstance(space, gym.spaces.Dict)
+        if self._dict_obs:
+            if C.OBS_KEY not in space.spaces:
+                raise ValueError(
+                    f"Dict observation space needs key {C.OBS_KEY!r}, got keys "
+                    f"{list(space.spaces)}"
+                )
+            self.obs_dim = _flat_dim(space[C.OBS_KEY], f"observation[{C.OBS_KEY!r}]")
+            self._has_mask = C.ACTION_MASK_KEY in space.spaces
+        else:
+            self.obs_dim = _flat_dim(space, "observation space")
+            self._has_mask = False
+        self.net = self._build_net()
+        self._initial = dict(self.net.initial_state())
+
+    def _build_net(self) -> nn.Module:
+        raise NotImplementedError
+
+    # -- epsilon ------------------------------------------------------------------
+    def epsilon_at(self, t: float) -> float:
+        """Exploration rate after ``t`` env steps."""
+        cfg = self.cfg
+        return linear_epsilon(
+            t, cfg["epsilon_start"], cfg["epsilon_finish"], cfg["epsilon_anneal_steps"]
+        )
+
+    # -- RLlib APIs -----------------------------------------------------------------
+    @override(RLModule)
+    def get_initial_state(self) -> dict[str, torch.Tensor]:
+        return {k: v.clone() for k, v in self._initial.items()}
+
+    @override(TargetNetworkAPI)
+    def make_target_networks(self) -> None:
+        self._target_net = make_target_network(self.net)
+
+    @override(TargetNetworkAPI)
+    def get_target_network_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
+        return [(self.net, self._target_net)]
+
+    @override(InferenceOnlyAPI)
+    def get_non_inference_attributes(self) -> list[str]:
+        return ["_target_net"]
+
+    # -- inputs ---------------------------------------------------------------------
+    def _split_obs(self, batch: dict[str, Any]) -> tuple[torch.Tensor, Any]:
+        obs = batch[Columns.OBS]
+        if self._dict_obs:
+            return obs[C.OBS_KEY], obs.get(C.ACTION_MASK_KEY)
+        return obs, None
+
+    def _rows_forward(
+        self, batch: dict[str, Any]
+    ) -> tuple[torch.Tensor, torch.Tensor | None, dict[str, torch.Tensor], bool]:
+        """Inference layout: one GRU step. Returns q [B, A], mask, state out."""
+        x, mask = self._split_obs(batch)
+        time_ranked = x.dim() == 3
+        if time_ranked:
+            if x.shape[1] != 1:
+                raise ValueError(
+                    f"{type(self).__name__}: inference expects one timestep per row, "
+                    f"got obs {tuple(x.shape)}"
+                )
+            x = x[:, 0]
+            mask = None if mask is None else mask[:, 0]
+        b = x.shape[0]
+        if C.AGENT_INDEX in batch:
+            idx = batch[C.AGENT_INDEX].reshape(b).long()
+        elif self._needs_agent_index():
+            raise KeyError(
+                f"{type(self).__name__} needs the batch column {C.AGENT_INDEX!r}; add "
+                "rsp_rllib.connectors.AgentIndexConnector to the env-to-module "
+                "pipeline (QMIXConfig does this)"
+            )
+        else:
+            idx = torch.zeros(b, dtype=torch.long, device=x.device)
+        state_in = batch.get(Columns.STATE_IN)
+        if state_in is None:
+            state_in = {
+                k: v.to(x.device).expand(b, -1) for k, v in self._initial.items()
+            }
+        q, state_out, _ = self.net(x.unsqueeze(1), idx.unsqueeze(1), state_in)
+        return q[:, 0], mask, state_out, time_ranked
+
+    def _select(self, batch: dict[str, Any], epsilon: float) -> dict[str, Any]:
+        q, mask, state_out, time_ranked = self._rows_forward(batch)
+        actions = epsilon_greedy(q, mask, epsilon)
+        if time_ranked:
+            actions = actions.unsqueeze(1)
+        return {Columns.ACTIONS: actions, Columns.STATE_OUT: state_out}
+
+    def _joint_forward(self, net: nn.Module, batch: dict[str, Any]) -> dict[str, Any]:
+        """Train layout: ``[B, T, n, ...]`` -> q ``[B, T, n, A]`` (+ gate)."""
+        x, _ = self._split_obs(batch)
+        if x.dim() != 4 or x.shape[2] != self.n_agents:
+            raise ValueError(
+                f"{type(self).__name__}: the train batch must be joint, obs "
+                f"[B, T, n_agents={self.n_agents}, {self.obs_dim}], got "
+                f"{tuple(x.shape)}"
+            )
+        b, t, n, _ = x.shape
+        rows = x.permute(0, 2, 1, 3).reshape(b * n, t, self.obs_dim)
+        idx = torch.arange(n, device=x.device).repeat(b).unsqueeze(1).expand(b * n, t)
+        state0 = {k: v.to(x.device).expand(b * n, -1) for k, v in self._initial.items()}
+        q, _, extra = net(rows, idx, state0)
+        out = {C.Q_VALUES: q.view(b, n, t, -1).permute(0, 2, 1, 3)}
+        if "gate" in extra:
+            out[C.GATE] = extra["gate"].view(b, n, t).permute(0, 2, 1)
+        return out
+
+    # -- forward passes ----------------------------------------------------------------
+    @override(RLModule)
+    def _forward_inference(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        return self._select(batch, 0.0)
+
+    @override(RLModule)
+    def _forward_exploration(
+        self, batch: dict[str, Any], t: int = 0, **kwargs
+    ) -> dict[str, Any]:
+        return self._select(batch, self.epsilon_at(t))
+
+    @override(RLModule)
+    def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        return self._select(batch, 0.0)
+
+    @override(RLModule)
+    def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        return self._joint_forward(self.net, batch)
+
+    @override(TargetNetworkAPI)
+    def forward_target(self, batch: dict[str, Any]) -> dict[str, Any]:
+        """Target network on the joint train layout: ``q_values`` ``[B, T, n, A]``."""
+        return self._joint_forward(self._target_net, batch)
+
+
+class SharedRecurrentQModule(RecurrentQModule):
+    """pymarl2's shared GRU agent network (+ agent-ID one-hot when configured)."""
+
+    def _build_net(self) -> nn.Module:
+        return RecurrentQNetwork(
+            self.obs_dim,
+            self.n_actions,
+            self.n_agents,
+            hidden=self.cfg["hidden"],
+            agent_id_onehot=self.cfg["agent_id_onehot"],
+        )
+
+
+class RSPRecurrentQModule(RecurrentQModule):
+    """RSP's revised shared Q-network: ``(1 - g) * Q_S + g * Q_I,a``.
+
+    ``agent_id_onehot`` feeds the ID to the shared part only; the individual heads
+    always need ``rsp_agent_index``.
+    """
+
+    def _needs_agent_index(self) -> bool:
+        return True
+
+    def _build_net(self) -> nn.Module:
+        cfg = self.cfg
+        if cfg["gate"] not in _GATES:
+            raise ValueError(f"gate must be one of {_GATES}, got {cfg['gate']!r}")
+        return RSPRecurrentQNetwork(
+            self.obs_dim,
+            self.n_actions,
+            self.n_agents,
+            hidden=cfg["hidden"],
+            shared_agent_id=cfg["agent_id_onehot"],
+            share_trunk=cfg["share_trunk"],
+            gate=cfg["gate"] == "learned",
+            gate_hidden=cfg["gate_hidden"],
+        )
+
+
+class MixerModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
+    """Learner-only module around a :class:`~rsp_rllib.nn.mixers.Mixer`.
+
+    ``observation_space`` is the global-state Box (shape ``[S]``; ``[0]`` when the
+    mixer reads no state). ``model_config``: ``mixer_class`` (a ``Mixer``
+    subclass), ``n_agents``, ``mixer_config`` (keyword arguments of the class).
+
+    ``forward_train({"agent_qs": [..., n], "state": [..., S]})`` returns
+    ``{"q_tot": [...]}``; ``forward_target`` does the same with the target copy.
+    """
+
+    @override(TorchRLModule)
+    def setup(self) -> None:
+        cfg = dict(self.model_config or {})
+        mixer_class = cfg.get("mixer_class")
+        if not (isinstance(mixer_class, type) and issubclass(mixer_class, Mixer)):
+            raise ValueError(
+                f"MixerModule: model_config['mixer_class'] must be a subclass of "
+                f"rsp_rllib.nn.mixers.Mixer, got {mixer_class!r}"
+            )
+        space = self.observation_space
+        state_dim = _flat_dim(space, "MixerModule's observation space (the state)")
+        self.mixer: Mixer = mixer_class(
+            int(cfg["n_agents"]), state_dim, **dict(cfg.get("mixer_config") or {})
+        )
+
+    def _mix(self, mixer: Mixer, batch: dict[str, Any]) -> dict[str, Any]:
+        state = batch.get(C.STATE_KEY) if self.mixer.requires_state else None
+        return {C.Q_TOT: mixer(batch[C.AGENT_QS], state)}
+
+    @override(RLModule)
+    def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        return self._mix(self.mixer, batch)
+
+    @override(TargetNetworkAPI)
+    def make_target_networks(self) -> None:
+        self._target_mixer = make_target_network(self.mixer)
+
+    @override(TargetNetworkAPI)
+    def get_target_network_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
+        return [(self.mixer, self._target_mixer)]
+
+    @override(TargetNetworkAPI)
+    def forward_target(self, batch: dict[str, Any]) -> dict[str, Any]:
+        return self._mix(self._target_mixer, batch)
+
+    @override(InferenceOnlyAPI)
+    def get_non_inference_attributes(self) -> list[str]:
+        return ["_target_mixer"]

@@ -1,0 +1,423 @@
+"""QMIX / VDN / QMIX-RSP on RLlib: config errors, sampling, learner, training."""
+
+import numpy as np
+import pytest
+import torch
+from ray.rllib.core.columns import Columns
+from ray.rllib.utils.metrics import (
+    NUM_ENV_STEPS_SAMPLED_LIFETIME,
+    NUM_EPISODES_LIFETIME,
+)
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.qmix import (
+    QMIX,
+    QMIXConfig,
+    QMixer,
+    VDNMixer,
+    build_train_batch,
+)
+from rsp_rllib.algorithms.qmix.replay import JointEpisode
+from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
+
+MASKED = "tests.algorithms.qmix.toy_envs:masked_env"
+
+
+def small(config: QMIXConfig, seed: int = 0) -> QMIXConfig:
+    return (
+        config.training(train_batch_episodes=16, replay_capacity=200)
+        .env_runners(num_envs_per_env_runner=4)
+        .reporting(min_sample_timesteps_per_iteration=500)
+        .debugging(seed=seed)
+    )
+
+
+def build(config: QMIXConfig) -> QMIX:
+    return config.build_algo()
+
+
+# -- config errors (no Ray needed until build) ----------------------------------------
+def test_mixer_must_be_a_mixer_class():
+    with pytest.raises(ValueError, match="unknown mixer 'vdn'.*not a string"):
+        QMIXConfig().training(mixer="vdn")
+    with pytest.raises(ValueError, match="unknown mixer"):
+        QMIXConfig().training(mixer=torch.nn.Linear)
+
+
+@pytest.mark.parametrize(
+    ("training", "match"),
+    [
+        (
+            {"epsilon_start": 0.1, "epsilon_finish": 0.5},
+            "epsilon schedule must not increase",
+        ),
+        ({"epsilon_finish": -0.1}, r"epsilon_finish must be a number in \[0.0, 1.0\]"),
+        ({"epsilon_anneal_steps": -1}, "epsilon_anneal_steps must be an int >= 0"),
+        (
+            {"train_batch_episodes": 64, "replay_capacity": 32},
+            "train_batch_episodes=64 is larger than .* replay_capacity=32",
+        ),
+        ({"td_lambda": 1.5}, r"td_lambda must be a number in \[0.0, 1.0\]"),
+        ({"episodes_per_update": 0}, "episodes_per_update must be a number > 0"),
+        ({"team_reward": "max"}, "team_reward must be one of"),
+    ],
+)
+def test_invalid_training_settings(training, match):
+    config = QMIXConfig().task("builtin/same_action").training(**training)
+    with pytest.raises(ValueError, match=match):
+        config.validate()
+
+
+def test_other_config_errors():
+    config = QMIXConfig().task("builtin/same_action").learners(num_learners=2)
+    with pytest.raises(ValueError, match="num_learners 0 or 1"):
+        config.validate()
+    with pytest.raises(ValueError, match="sharing mode must be one of"):
+        QMIXConfig().sharing("none")
+
+
+def test_env_without_state_needs_a_stateless_mixer():
+    config = QMIXConfig().task(MASKED, {"with_state": False})
+    with pytest.raises(ValueError, match="no working state.*QMIX mixer"):
+        config.validate()
+    # VDN reads no state: the same env is fine.
+    QMIXConfig().training(mixer=VDNMixer).task(MASKED, {"with_state": False}).validate()
+
+
+def test_rsp_switch_and_module_classes():
+    config = QMIXConfig().task("builtin/distinct_roles")
+    assert config.rsp_options is None
+    config.rsp(beta=0.1, gate="none")
+    cls, mc = config.module_class_and_config()
+    assert cls.__name__ == "RSPRecurrentQModule" and mc["gate"] == "none"
+    assert config.rsp_options.beta == 0.1
+    config.rsp(enabled=False)
+    assert config.rsp_options is None and config.sharing_mode == "shared"
+
+
+# -- sampling ------
+def test_masked_actions_never_chosen_and_episode_ends_kept_apart(ray_start):
+    config = small(
+        QMIXConfig().task(MASKED, {"episode_len": 8, "terminate_prob": 0.15})
+    ).training(epsilon_start=0.5, epsilon_finish=0.5)
+    algo = build(config)
+    try:
+        runner = algo.env_runner
+        for explore in (True, False):
+            episodes = runner.sample(num_episodes=12, explore=explore)
+            assert len(episodes) == 12
+            for ep in episodes:
+                assert isinstance(ep, JointEpisode)
+                taken = np.take_along_axis(
+                    ep.avail_actions[:-1], ep.actions[..., None], -1
+                )
+                assert (taken == 1).all()
+            ends = {(ep.terminated, len(ep) == 8) for ep in episodes}
+            # Terminated episodes end early; truncated ones at the time limit.
+            assert all(term or full for term, full in ends)
+        metrics = runner.get_metrics()
+        assert metrics[C.TEAM_RETURN_MEAN] >= 0
+    finally:
+        algo.stop()
+
+
+def test_forward_inference_is_greedy_over_available_actions(ray_start):
+    algo = build(small(QMIXConfig().task(MASKED)))
+    try:
+        module = algo.env_runner.module[C.SHARED_MODULE_ID]
+        g = torch.Generator().manual_seed(0)
+        mask = (torch.rand(64, 4, generator=g) > 0.5).float()
+        mask[:, 2] = 1.0
+        batch = {
+            Columns.OBS: {
+                C.OBS_KEY: torch.randn(64, 3, generator=g),
+                C.ACTION_MASK_KEY: mask,
+            },
+            C.AGENT_INDEX: torch.arange(2).repeat(32),
+        }
+        out = module.forward_inference(batch)
+        state_in = {k: v.expand(64, -1) for k, v in module.get_initial_state().items()}
+        q, _, _ = module.net(
+            batch[Columns.OBS][C.OBS_KEY].unsqueeze(1),
+            batch[C.AGENT_INDEX].unsqueeze(1),
+            state_in,
+        )
+        expected = q[:, 0].masked_fill(mask == 0, float("-inf")).argmax(-1)
+        assert torch.equal(out[Columns.ACTIONS], expected)
+        assert set(out[Columns.STATE_OUT]) == {"h"}
+        # Exploration with epsilon 1 (t = 0) is random but never unavailable.
+        rand = module.forward_exploration(batch, t=0)[Columns.ACTIONS]
+        assert (mask.gather(1, rand.unsqueeze(1)) == 1).all()
+    finally:
+        algo.stop()
+
+
+# -- learner ------
+def _filled_algo(config: QMIXConfig) -> QMIX:
+    algo = build(config)
+    algo.replay.add(algo.env_runner.sample(num_episodes=16, random_actions=True))
+    return algo
+
+
+def _tensor_batch(learner, algo):
+    batch = build_train_batch(algo.replay.sample(16))
+    return learner._convert_batch_type(batch)[C.SHARED_MODULE_ID]
+
+
+def test_masked_actions_never_used_in_the_target_max(ray_start):
+    algo = _filled_algo(small(QMIXConfig().task(MASKED)))
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module[C.SHARED_MODULE_ID].unwrapped()
+        batch = _tensor_batch(learner, algo)
+        avail = batch[Columns.OBS][C.ACTION_MASK_KEY]
+        assert (avail[..., 3] == 0).any()
+        # Make action 3 look hugely valuable to the online and the target network.
+        with torch.no_grad():
+            for net in (module.net, module._target_net):
+                net.head.weight.zero_()
+                net.head.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 1000.0]))
+        q = module.forward_train(batch)[C.Q_VALUES]
+        config = algo.config
+        targets = learner.compute_targets(batch=batch, q_online=q, config=config)
+        # Where action 3 is unavailable for both agents at t+1, the bootstrap uses Q=0.
+        blocked = (avail[:, 1:, :, 3] == 0).all(-1) & (batch[Columns.LOSS_MASK] > 0)
+        assert blocked.any()
+        unmasked = dict(batch)
+        unmasked[Columns.OBS] = {
+            **batch[Columns.OBS],
+            C.ACTION_MASK_KEY: torch.ones_like(avail),
+        }
+        targets_all = learner.compute_targets(batch=unmasked, q_online=q, config=config)
+        assert (targets_all[blocked] - targets[blocked]).abs().min() > 10.0
+    finally:
+        algo.stop()
+
+
+def _weights_equal(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    return all(
+        torch.equal(x, y)
+        for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True)
+    )
+
+
+def test_target_networks_update_every_interval_episodes(ray_start):
+    algo = _filled_algo(
+        small(QMIXConfig().task(MASKED)).training(target_update_interval=200)
+    )
+    try:
+        learner = algo.learner_group._learner
+        agent = learner.module[C.SHARED_MODULE_ID].unwrapped()
+        mixer = learner.module[C.MIXER_MODULE_ID].unwrapped()
+        batch = build_train_batch(algo.replay.sample(16))
+        counts = []
+        for episodes in (50, 150, 199, 200, 250, 399, 400):
+            results = learner.update(
+                batch=batch,
+                timesteps={
+                    NUM_ENV_STEPS_SAMPLED_LIFETIME: 0,
+                    NUM_EPISODES_LIFETIME: episodes,
+                },
+            )
+            counts.append(int(results[C.SHARED_MODULE_ID][C.NUM_TARGET_UPDATES].peek()))
+            synced = _weights_equal(agent.net, agent._target_net)
+            assert synced == (episodes in (200, 400)), episodes
+            assert _weights_equal(mixer.mixer, mixer._target_mixer) == synced
+        assert counts == [0, 0, 0, 1, 1, 1, 2]
+    finally:
+        algo.stop()
+
+
+# -- training ------
+@pytest.mark.parametrize("variant", ["qmix", "vdn", "rsp", "rsp-nogate"])
+def test_short_training_run_reports_metrics(ray_start, variant):
+    config = QMIXConfig().task("builtin/distinct_roles")
+    if variant == "vdn":
+        config.training(mixer=VDNMixer)
+    elif variant == "rsp":
+        config.rsp()
+    elif variant == "rsp-nogate":
+        config.rsp(gate="none")
+    algo = build(small(config))
+    try:
+        for _ in range(3):
+            result = algo.train()
+    finally:
+        algo.stop()
+    assert result[NUM_ENV_STEPS_SAMPLED_LIFETIME] >= 1500
+    er = result["env_runners"]
+    for key in (
+        C.RSA_EPISODE_MEAN,
+        C.RSA_STEP_MEAN,
+        C.OBS_SIM_MEAN,
+        C.TEAM_RETURN_MEAN,
+    ):
+        assert key in er, key
+    assert er[C.EPISODE_LEN_MEAN] == 25
+    learner = result["learners"][C.SHARED_MODULE_ID]
+    for key in (C.QMIX_LOSS, C.TD_ERROR_ABS, C.Q_TAKEN_MEAN, C.TARGET_MEAN, C.EPSILON):
+        assert np.isfinite(learner[key]), key
+    assert 0.05 <= learner[C.EPSILON] < 1.0
+    has_gate = variant == "rsp"
+    assert (C.PREF_LOSS in learner) == has_gate
+    if has_gate:
+        for i in range(3):
+            assert 0.0 <= learner[C.GATE_MEAN_AGENT.format(i)] <= 1.0
+        assert 0.0 <= learner[C.PREF_TARGET_MEAN] <= 1.0
+        for key in (C.GATE_MEAN, C.PREF_TAU_MEAN, C.OBS_SIM_MEAN):
+            assert np.isfinite(learner[key]), key
+    assert result[C.REPLAY_RESULTS][C.REPLAY_NUM_EPISODES] > 16
+
+
+def test_rllib_generic_env_runner_works_too(ray_start):
+    """The module is a regular stateful RLModule: RLlib's own runner can sample."""
+    from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
+
+    config = small(QMIXConfig().task("builtin/same_action").rsp()).env_runners(
+        env_runner_cls=MultiAgentEnvRunner
+    )
+    algo = build(config.training(train_batch_episodes=8))
+    try:
+        result = algo.train()
+    finally:
+        algo.stop()
+    assert np.isfinite(result["learners"][C.SHARED_MODULE_ID][C.QMIX_LOSS])
+    assert result[C.REPLAY_RESULTS][C.REPLAY_NUM_EPISODES] >= 8
+
+
+def test_remote_env_runners_get_the_learner_weights(ray_start):
+    algo = build(
+        small(QMIXConfig().task("builtin/same_action").rsp()).env_runners(
+            num_env_runners=1
+        )
+    )
+    try:
+        for _ in range(2):
+            algo.train()
+        learner_state = algo.learner_group.get_weights()[C.SHARED_MODULE_ID]
+        remote = algo.env_runner_group.foreach_env_runner(
+            lambda r: r.module[C.SHARED_MODULE_ID].get_state(), local_env_runner=False
+        )[0]
+        assert set(remote) <= set(learner_state)
+        assert not any(k.startswith("_target") for k in remote)
+        for key, value in remote.items():
+            np.testing.assert_array_equal(value, learner_state[key])
+    finally:
+        algo.stop()
+
+
+def test_checkpoint_round_trip(ray_start, tmp_path):
+    config = small(QMIXConfig().task("builtin/same_action").rsp())
+    algo = build(config)
+    try:
+        for _ in range(2):
+            algo.train()
+        algo.save_to_path(str(tmp_path))
+        before = algo.learner_group._learner.module
+        state_before = {
+            mid: {k: v.clone() for k, v in before[mid].state_dict().items()}
+            for mid in (C.SHARED_MODULE_ID, C.MIXER_MODULE_ID)
+        }
+        updates_before = algo.learner_group._learner._num_target_updates
+    finally:
+        algo.stop()
+    restored = build(config)
+    try:
+        restored.restore_from_path(str(tmp_path))
+        after = restored.learner_group._learner.module
+        for mid, sd in state_before.items():
+            sd_after = after[mid].state_dict()
+            assert set(sd) == set(sd_after)
+            for k, v in sd.items():
+                torch.testing.assert_close(sd_after[k], v, rtol=0, atol=0)
+        assert any("_target" in k for k in state_before[C.SHARED_MODULE_ID])
+        assert restored.learner_group._learner._num_target_updates == updates_before
+        runner = restored.env_runner.module[C.SHARED_MODULE_ID].state_dict()
+        for k, v in runner.items():
+            torch.testing.assert_close(
+                v, state_before[C.SHARED_MODULE_ID][k], rtol=0, atol=0
+            )
+        restored.train()  # Training continues from the checkpoint.
+    finally:
+        restored.stop()
+
+
+def test_qmix_learns_the_homogeneous_task(ray_start):
+    """QMIX reaches most of the ideal return (25) on builtin/same_action."""
+    config = (
+        QMIXConfig()
+        .task("builtin/same_action")
+        .training(
+            epsilon_anneal_steps=8000,
+            train_batch_episodes=32,
+            replay_capacity=1000,
+            episodes_per_update=4,
+        )
+        .debugging(seed=1)
+        .evaluation(
+            # A separate (greedy) eval runner exists only with an interval; a huge
+            # one never triggers: evaluate() is called below.
+            evaluation_interval=10**6,
+            evaluation_duration=16,
+            evaluation_duration_unit="episodes",
+            evaluation_config={"explore": False},
+        )
+    )
+    algo = build(config)
+    try:
+        while algo.train()[NUM_ENV_STEPS_SAMPLED_LIFETIME] < 25_000:
+            pass
+        assert algo.eval_env_runner.config.explore is False
+        greedy = algo.evaluate()["env_runners"][C.TEAM_RETURN_MEAN]
+    finally:
+        algo.stop()
+    assert greedy >= 20.0, greedy
+
+
+@pytest.mark.parametrize(
+    "name", sorted(n for n, v in ALGORITHMS.items() if v.base == "qmix")
+)
+def test_registry_variants(ray_start, name):
+    variant = get_algorithm(name)
+    config = small(variant.build(0.05 if variant.uses_beta else None)).task(
+        "builtin/distinct_roles"
+    )
+    algo = build(config.training(train_batch_episodes=8))
+    try:
+        result = algo.train()
+    finally:
+        algo.stop()
+    learner = result["learners"][C.SHARED_MODULE_ID]
+    assert (C.PREF_LOSS in learner) == (name in ("qmix-rsp", "qmix-rsp-nopref"))
+    mixer = algo.config.mixer
+    assert mixer is (VDNMixer if name == "vdn" else QMixer)
+    assert algo.config.agent_id_onehot == (name != "qmix-noid")
+
+
+def _greedy_return(config: QMIXConfig, steps: int) -> float:
+    config.evaluation(
+        evaluation_interval=10**6,  # Creates the greedy eval runner; see above.
+        evaluation_duration=32,
+        evaluation_duration_unit="episodes",
+        evaluation_config={"explore": False},
+    )
+    algo = build(config)
+    try:
+        while algo.train()[NUM_ENV_STEPS_SAMPLED_LIFETIME] < steps:
+            pass
+        return algo.evaluate()["env_runners"][C.TEAM_RETURN_MEAN]
+    finally:
+        algo.stop()
+
+
+@pytest.mark.slow
+def test_rsp_solves_distinct_roles_where_plain_sharing_cannot(ray_start):
+    """Ideal return 25; a shared policy without identity is capped at 25/3."""
+
+    def config(rsp: bool) -> QMIXConfig:
+        c = QMIXConfig().task("builtin/distinct_roles").debugging(seed=0)
+        c.training(epsilon_anneal_steps=10_000)
+        return c.rsp() if rsp else c.sharing(agent_id_onehot=False)
+
+    assert _greedy_return(config(False), 30_000) < 25 / 3 + 0.5
+    assert _greedy_return(config(True), 30_000) > 20.0

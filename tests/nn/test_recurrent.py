@@ -1,0 +1,76 @@
+import pytest
+import torch
+
+from rsp_rllib.nn.recurrent import (
+    H_INDIVIDUAL,
+    H_SHARED,
+    RecurrentQNetwork,
+    RSPRecurrentQNetwork,
+)
+
+
+def _state(net, b):
+    return {k: v.expand(b, -1) for k, v in net.initial_state().items()}
+
+
+def test_recurrent_q_network_shapes_and_step_equivalence():
+    torch.manual_seed(0)
+    net = RecurrentQNetwork(5, 4, 3, hidden=16)
+    obs = torch.randn(6, 7, 5)
+    idx = torch.arange(3).repeat(2).unsqueeze(1).expand(6, 7)
+    q, state, extra = net(obs, idx, _state(net, 6))
+    assert q.shape == (6, 7, 4) and state[H_SHARED].shape == (6, 16) and extra == {}
+    # Unrolling one step at a time gives the same Q-values (the env-runner path).
+    s = _state(net, 6)
+    for t in range(7):
+        q_t, s, _ = net(obs[:, t : t + 1], idx[:, t : t + 1], s)
+        torch.testing.assert_close(q_t[:, 0], q[:, t])
+
+
+def test_agent_id_onehot_changes_outputs():
+    torch.manual_seed(0)
+    net = RecurrentQNetwork(5, 4, 3, hidden=16, agent_id_onehot=True)
+    obs = torch.randn(1, 2, 5).repeat(3, 1, 1)
+    q, _, _ = net(obs, torch.arange(3).unsqueeze(1).expand(3, 2), _state(net, 3))
+    assert not torch.allclose(q[0], q[1])
+    plain = RecurrentQNetwork(5, 4, 3, hidden=16, agent_id_onehot=False)
+    q, _, _ = plain(obs, torch.arange(3).unsqueeze(1).expand(3, 2), _state(plain, 3))
+    torch.testing.assert_close(q[0], q[1])
+
+
+@pytest.mark.parametrize("share_trunk", [False, True])
+def test_rsp_network_mixes_shared_and_individual(share_trunk):
+    torch.manual_seed(0)
+    net = RSPRecurrentQNetwork(5, 4, 3, hidden=16, share_trunk=share_trunk)
+    assert (H_INDIVIDUAL in net.initial_state()) == (not share_trunk)
+    obs = torch.randn(6, 3, 5)
+    idx = torch.arange(3).repeat(2).unsqueeze(1).expand(6, 3)
+    q, state, extra = net(obs, idx, _state(net, 6))
+    g = extra["gate"]
+    assert q.shape == (6, 3, 4) and g.shape == (6, 3)
+    assert ((g >= 0) & (g <= 1)).all()
+    # Individual heads: same input, different agents -> different Q (no sharing).
+    same = obs[:1].repeat(3, 1, 1)
+    q2, _, _ = net(same, torch.arange(3).unsqueeze(1).expand(3, 3), _state(net, 3))
+    assert not torch.allclose(q2[0], q2[1])
+
+
+def test_rsp_network_without_gate_sums():
+    torch.manual_seed(0)
+    net = RSPRecurrentQNetwork(5, 4, 2, hidden=8, gate=False, shared_agent_id=False)
+    obs = torch.randn(2, 3, 5)
+    idx = torch.zeros(2, 3, dtype=torch.long)
+    q, _, extra = net(obs, idx, _state(net, 2))
+    assert extra == {}
+    shared, _, _ = net.shared(obs, idx, {H_SHARED: torch.zeros(2, 8)})
+    y, _ = net.individual_trunk(obs, torch.zeros(2, 8))
+    ind = net.individual_heads(y.reshape(6, -1), idx.reshape(6)).view(2, 3, -1)
+    torch.testing.assert_close(q, shared + ind)
+
+
+def test_bad_input_shapes():
+    net = RecurrentQNetwork(5, 4, 3, hidden=8)
+    with pytest.raises(ValueError, match=r"obs must be \[B, T, 5\], got \(2, 5\)"):
+        net(torch.zeros(2, 5), torch.zeros(2, dtype=torch.long), _state(net, 2))
+    with pytest.raises(ValueError, match=r"agent_index must be \[B, T\]"):
+        net(torch.zeros(2, 3, 5), torch.zeros(2, dtype=torch.long), _state(net, 2))
