@@ -53,6 +53,39 @@ class MARLConfigMixin:
             "with_state": self._needs_state(),
         }
 
+    def rsp(
+        self,
+        *,
+        enabled: bool = True,
+        beta: float = NotProvided,
+        gate: str = NotProvided,
+        tau: float | None = NotProvided,
+        gamma: float = NotProvided,
+        share_trunk: bool = NotProvided,
+        shared_agent_id: bool = NotProvided,
+        tau_window: int = NotProvided,
+        gate_hidden: list[int] = NotProvided,
+    ):
+        """Revise the shared network with RSP (see ``RSPOptions`` for each option).
+
+        ``enabled=False`` goes back to the plain shared network. The subclass
+        provides ``sharing(mode)`` and the ``sharing_mode`` attribute.
+        """
+        if not enabled:
+            return self.sharing("shared")
+        self._rsp_update(
+            beta=beta,
+            gate=gate,
+            tau=tau,
+            gamma=gamma,
+            share_trunk=share_trunk,
+            shared_agent_id=shared_agent_id,
+            tau_window=tau_window,
+            gate_hidden=gate_hidden,
+        )
+        self.sharing_mode = "rsp"
+        return self
+
     def _rsp_update(self, **given: Any) -> None:
         given = {k: v for k, v in given.items() if v is not NotProvided}
         options = (self.rsp_options or RSPOptions()).replace(**given)

@@ -155,38 +155,6 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             self.value_norm = bool(value_norm)
         return self
 
-    def rsp(
-        self,
-        *,
-        enabled: bool = True,
-        beta: float = NotProvided,
-        gate: str = NotProvided,
-        tau: float | None = NotProvided,
-        gamma: float = NotProvided,
-        share_trunk: bool = NotProvided,
-        shared_agent_id: bool = NotProvided,
-        tau_window: int = NotProvided,
-        gate_hidden: list[int] = NotProvided,
-    ) -> MAPPOConfig:
-        """Revise the shared policy with RSP (see ``RSPOptions`` for each option).
-
-        ``enabled=False`` goes back to the plain shared policy.
-        """
-        if not enabled:
-            return self.sharing("shared")
-        self._rsp_update(
-            beta=beta,
-            gate=gate,
-            tau=tau,
-            gamma=gamma,
-            share_trunk=share_trunk,
-            shared_agent_id=shared_agent_id,
-            tau_window=tau_window,
-            gate_hidden=gate_hidden,
-        )
-        self.sharing_mode = "rsp"
-        return self
-
     # -- validation -------------------------------------------------------------
     @override(PPOConfig)
     def validate(self) -> None:

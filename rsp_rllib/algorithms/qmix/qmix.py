@@ -75,9 +75,17 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
     state-dependent biases); double Q; TD(lambda) with lambda 0.6, gamma 0.99;
     Adam lr 1e-3; gradient clip 10 (global norm over agent network + mixer);
     epsilon 1.0 -> 0.05 linearly over 100k env steps; replay of 5000 whole
-    episodes; batches of 128 episodes; one update per 8 new episodes
-    (pymarl2's ``batch_size_run=8``); target networks copied every 200 episodes;
-    8 vectorized envs per env runner; team reward = mean over agents.
+    episodes; batches of 128 episodes; one update per 4 new episodes (see below);
+    target networks copied every 200 episodes; 8 vectorized envs per env runner;
+    team reward = mean over agents.
+
+    [decision] ``episodes_per_update=4``: pymarl2 makes one update per runner call
+    of 8 episodes (``batch_size_run=8``), tuned for SMAC. On 25-step MPE episodes
+    that starves the learner: on mpe/simple_spread (seed 0, 100k env steps) it
+    ended at a greedy return of -33 / -26 (lr 1e-3 / 5e-4; random play: -27) with
+    Q-values drifting to -47 / -66, while one update per 4 episodes reached -19
+    with stable Q. One 128-episode update per 4 episodes is also the learner work
+    per env step of EPyMARL's default (a 32-episode update per episode).
 
     Example:
         >>> from rsp_rllib.algorithms.qmix import QMIXConfig, VDNMixer
@@ -115,7 +123,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         self.epsilon_anneal_steps = 100_000
         self.replay_capacity = 5000
         self.train_batch_episodes = 128
-        self.episodes_per_update = 8
+        self.episodes_per_update = 4
         self.target_update_interval = 200
         self.team_reward = "mean"
         # Agent-network settings (``.sharing()`` / ``.rsp()``).
@@ -225,38 +233,6 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             self.agent_id_onehot = bool(agent_id_onehot)
         if agent_ids is not NotProvided:
             self.agent_ids = list(agent_ids)
-        return self
-
-    def rsp(
-        self,
-        *,
-        enabled: bool = True,
-        beta: float = NotProvided,
-        gate: str = NotProvided,
-        tau: float | None = NotProvided,
-        gamma: float = NotProvided,
-        share_trunk: bool = NotProvided,
-        shared_agent_id: bool = NotProvided,
-        tau_window: int = NotProvided,
-        gate_hidden: list[int] = NotProvided,
-    ) -> QMIXConfig:
-        """Revise the shared Q-network with RSP (see ``RSPOptions`` for each option).
-
-        ``enabled=False`` goes back to the plain shared network.
-        """
-        if not enabled:
-            return self.sharing("shared")
-        self._rsp_update(
-            beta=beta,
-            gate=gate,
-            tau=tau,
-            gamma=gamma,
-            share_trunk=share_trunk,
-            shared_agent_id=shared_agent_id,
-            tau_window=tau_window,
-            gate_hidden=gate_hidden,
-        )
-        self.sharing_mode = "rsp"
         return self
 
     # -- validation -------------------------------------------------------------
