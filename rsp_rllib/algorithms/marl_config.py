@@ -8,7 +8,7 @@ from ray.rllib.algorithms.algorithm_config import NotProvided
 
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.rsp_options import RSPOptions
-from rsp_rllib.algorithms.wiring import resolve_agent_ids
+from rsp_rllib.algorithms.wiring import EnvToModuleFactory, resolve_agent_ids
 
 
 def map_to_shared(agent_id: Any, episode: Any = None, **kwargs: Any) -> str:
@@ -98,6 +98,17 @@ class MARLConfigMixin:
     def rsp_options(self) -> RSPOptions | None:
         """The RSP options in force (None when RSP is off)."""
         return RSPOptions.from_algorithm_config(self)
+
+    def build_env_to_module_connector(self, env=None, spaces=None, device=None):
+        """RLlib's pipeline with ``AgentIndexConnector`` first (then the user's)."""
+        user = self._env_to_module_connector
+        try:
+            self._env_to_module_connector = EnvToModuleFactory(
+                self.get_agent_ids(), user
+            )
+            return super().build_env_to_module_connector(env, spaces, device)
+        finally:
+            self._env_to_module_connector = user
 
     def get_agent_ids(self) -> list[Any]:
         """Ordered agent ids: given ones, else the env's ``possible_agents``."""

@@ -18,7 +18,7 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.utils.annotations import override
 
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
-from rsp_rllib.algorithms.wiring import EnvToModuleFactory, LearnerFactory
+from rsp_rllib.algorithms.wiring import LearnerFactory
 from rsp_rllib.callbacks import RSPMetricsCallback
 from rsp_rllib.rl_modules import (
     IndividualPolicyModule,
@@ -200,17 +200,6 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         from rsp_rllib.algorithms.mappo.mappo_learner import RSPPPOTorchLearner
 
         return RSPPPOTorchLearner
-
-    @override(PPOConfig)
-    def build_env_to_module_connector(self, env=None, spaces=None, device=None):
-        user = self._env_to_module_connector
-        try:
-            self._env_to_module_connector = EnvToModuleFactory(
-                self.get_agent_ids(), user
-            )
-            return super().build_env_to_module_connector(env, spaces, device)
-        finally:
-            self._env_to_module_connector = user
 
     @override(PPOConfig)
     def build_learner_connector(

@@ -54,7 +54,6 @@ from rsp_rllib.algorithms.qmix.replay import (
     EpisodeReplayBuffer,
     JointEpisode,
 )
-from rsp_rllib.algorithms.wiring import EnvToModuleFactory
 from rsp_rllib.callbacks import RSPMetricsCallback
 from rsp_rllib.nn.mixers import Mixer, QMixer
 from rsp_rllib.rl_modules.q_networks import (
@@ -371,19 +370,6 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         from rsp_rllib.algorithms.qmix.torch.qmix_torch_learner import QMIXTorchLearner
 
         return QMIXTorchLearner
-
-    @override(AlgorithmConfig)
-    def build_env_to_module_connector(self, env=None, spaces=None, device=None):
-        # QMIXEnvRunner builds the module input itself; the pipeline (agent index
-        # first) serves RLlib's generic MultiAgentEnvRunner and space inference.
-        user = self._env_to_module_connector
-        try:
-            self._env_to_module_connector = EnvToModuleFactory(
-                self.get_agent_ids(), user
-            )
-            return super().build_env_to_module_connector(env, spaces, device)
-        finally:
-            self._env_to_module_connector = user
 
 
 class QMIX(Algorithm):
