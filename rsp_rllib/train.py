@@ -85,11 +85,21 @@ def flatten_result(result: dict[str, Any]) -> dict[str, float | None]:
         "num_episodes": _num(er.get("num_episodes")),
         **eval_metrics(result),
     }
-    for module_id, stats in (result.get("learners") or {}).items():
-        if module_id.startswith("__") or not isinstance(stats, dict):
-            continue
-        for key in ("policy_loss", "vf_loss", "entropy", "vf_explained_var"):
-            row[key] = _num(stats.get(key))
+    stats = (result.get("learners") or {}).get(C.SHARED_MODULE_ID)
+    if isinstance(stats, dict):  # The agent module (QMIX's "mixer" has no such keys).
+        for key in (
+            "policy_loss",
+            "vf_loss",
+            "entropy",
+            "vf_explained_var",
+            "loss",
+            "td_error_abs",
+            "q_taken_mean",
+            "target_mean",
+            "epsilon",
+        ):
+            if key in stats:
+                row[key] = _num(stats[key])
         for key, value in stats.items():
             if key.startswith("rsp/"):
                 row[key.replace("/", "_")] = _num(value)
@@ -156,7 +166,13 @@ def run_training(
     if eval_every_steps is not None:
         if eval_every_steps < 1:
             raise ValueError(f"eval_every_steps must be >= 1, got {eval_every_steps}")
-        per_iter = max(1, int(config.train_batch_size_per_learner))
+        # Env steps per iteration: PPO's train batch; QMIX's (episodic) minimum
+        # sample timesteps per iteration.
+        per_iter = max(
+            1,
+            int(config.train_batch_size_per_learner or 0),
+            int(config.min_sample_timesteps_per_iteration or 0),
+        )
         config.evaluation(
             evaluation_interval=max(1, round(eval_every_steps / per_iter)),
             evaluation_duration=EVAL_EPISODES,
