@@ -108,3 +108,17 @@ PREF_TAU_MEAN = "rsp/tau"
 GATE_MEAN = "rsp/gate_mean"
 #: Format with the agent index: ``GATE_MEAN_AGENT.format(i)``.
 GATE_MEAN_AGENT = "rsp/gate_mean_agent_{}"
+
+# ---------------------------------------------------------------------------
+# Numerical safety and fault injection (``rsp_rllib.envs.wrappers`` /
+# ``rsp_rllib.envs.faults``).
+# ---------------------------------------------------------------------------
+#: What ``RSPMultiAgentEnv`` does with NaN / inf in observations, states or rewards:
+#: "raise" (default: a ValueError naming the agent and step) or "clip" (opt-in).
+NONFINITE_MODES = ("raise", "clip")
+#: Default bound of the opt-in clip: NaN -> 0, +-inf and finite values beyond it ->
+#: +-NONFINITE_CLIP_VALUE.
+NONFINITE_CLIP_VALUE = 1e6
+#: Info key ``rsp_rllib.envs.faults.FaultyParallelEnv`` adds to every agent's info:
+#: "<env instance id>:<episode index>", so tests can trace samples to episodes.
+FAULT_TAG_KEY = "fault_tag"

@@ -28,6 +28,7 @@ class MARLConfigMixin:
         self.agent_ids: list[Any] | None = None
         self.task_name: str | None = None
         self._task_env_config: dict[str, Any] = {}
+        self._task_nonfinite: str = "raise"
         self.multi_agent(policies={C.SHARED_MODULE_ID}, policy_mapping_fn=map_to_shared)
 
     #: Whether the env wrapper must provide the global state (centralized critic,
@@ -35,13 +36,31 @@ class MARLConfigMixin:
     def _needs_state(self) -> bool:
         return True
 
-    def task(self, name: str, env_config: dict[str, Any] | None = None):
-        """Train on a registered task ("family/task") or a "pkg.module:factory" path."""
+    def task(
+        self,
+        name: str,
+        env_config: dict[str, Any] | None = None,
+        *,
+        nonfinite: str = "raise",
+    ):
+        """Train on a registered task ("family/task") or a "pkg.module:factory" path.
+
+        Args:
+            name: The task name or import path.
+            env_config: Keyword arguments of the task's factory.
+            nonfinite: NaN / inf in observations or rewards: "raise" (a clear error
+                naming agent and step) or "clip" (opt-in; see ``RSPMultiAgentEnv``).
+        """
         from rsp_rllib.envs import RSPMultiAgentEnv, resolve_env
 
+        if nonfinite not in C.NONFINITE_MODES:
+            raise ValueError(
+                f"nonfinite must be one of {C.NONFINITE_MODES}, got {nonfinite!r}"
+            )
         resolve_env(name)  # Raises a clear error for an unknown task now.
         self.task_name = name
         self._task_env_config = dict(env_config or {})
+        self._task_nonfinite = nonfinite
         self.agent_ids = None
         self.environment(env=RSPMultiAgentEnv, env_config=self._wrapper_config())
         return self
@@ -51,6 +70,7 @@ class MARLConfigMixin:
             "env": self.task_name,
             "env_config": self._task_env_config,
             "with_state": self._needs_state(),
+            "nonfinite": getattr(self, "_task_nonfinite", "raise"),
         }
 
     def rsp(

@@ -9,6 +9,12 @@ from PettingZoo's ``{"observation", "action_mask"}`` convention when the env use
 otherwise the obs is used as is and the mask is all ones. The global state comes
 from ``env.state()``.
 
+Numerical safety: every observation, state and reward is checked for NaN / inf. By
+default (``nonfinite="raise"``) a non-finite value is a ``ValueError`` naming the
+task, the agent, the episode step and the value; with ``nonfinite="clip"`` (opt-in)
+NaN becomes 0 and values beyond +-``clip_value`` (infinities included) are clipped to
+it, and ``num_clipped`` counts the values changed.
+
 This is on the training hot path: per step it builds each returned dict once with a
 comprehension, shares one state array among the agents' observation dicts and, for
 unmasked envs, one read-only all-ones mask array; it never copies observations.
@@ -16,6 +22,8 @@ unmasked envs, one read-only all-ones mask array; it never copies observations.
 
 from __future__ import annotations
 
+import logging
+import math
 from typing import Any
 
 import gymnasium
@@ -25,6 +33,8 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
 from rsp_rllib.constants import (
     ACTION_MASK_KEY,
+    NONFINITE_CLIP_VALUE,
+    NONFINITE_MODES,
     OBS_KEY,
     PZ_ACTION_MASK_KEY,
     PZ_OBSERVATION_KEY,
@@ -35,9 +45,17 @@ from rsp_rllib.envs.registry import resolve_env
 __all__ = ["RSPMultiAgentEnv", "make_rllib_env"]
 
 #: Accepted top-level keys of the wrapper's config.
-CONFIG_KEYS: tuple[str, ...] = ("env", "env_config", "with_state")
+CONFIG_KEYS: tuple[str, ...] = (
+    "env",
+    "env_config",
+    "with_state",
+    "nonfinite",
+    "clip_value",
+)
 
 _ALL = "__all__"
+
+logger = logging.getLogger(__name__)
 
 
 class RSPMultiAgentEnv(MultiAgentEnv):
@@ -49,6 +67,10 @@ class RSPMultiAgentEnv(MultiAgentEnv):
         ``"env_config"`` (default ``{}``): dict passed to the factory.
         ``"with_state"`` (default ``True``): add ``STATE_KEY`` (``env.state()``) to
         every agent's observation.
+        ``"nonfinite"`` (default ``"raise"``): ``"raise"`` a ValueError on NaN / inf
+        in an observation, state or reward (naming agent and step), or ``"clip"``
+        them (NaN -> 0, beyond +-``clip_value`` -> +-``clip_value``).
+        ``"clip_value"`` (default ``NONFINITE_CLIP_VALUE`` = 1e6): the clip bound.
 
     Attributes:
         raw_env: The wrapped PettingZoo ``ParallelEnv``.
@@ -57,6 +79,9 @@ class RSPMultiAgentEnv(MultiAgentEnv):
             (all agents share it in every registered task).
         n_actions_per_agent: ``{agent: K_i}``.
         with_state: Whether observations carry ``STATE_KEY``.
+        nonfinite: ``"raise"`` or ``"clip"`` (see above).
+        num_clipped: Values changed by the ``"clip"`` mode so far.
+        episode_step: Env steps taken in the current episode.
         possible_agents: The env's possible agents.
         agents: The live agents.
         observation_spaces: ``{agent: Dict(ACTION_MASK_KEY: Box(0, 1, [K_i]),
@@ -100,6 +125,26 @@ class RSPMultiAgentEnv(MultiAgentEnv):
                 f"RSPMultiAgentEnv 'env_config' must be a dict, got {env_config!r}."
             )
         self.with_state: bool = bool(config.get("with_state", True))
+        self.nonfinite: str = config.get("nonfinite", "raise")
+        if self.nonfinite not in NONFINITE_MODES:
+            raise ValueError(
+                f"RSPMultiAgentEnv 'nonfinite' must be one of {NONFINITE_MODES}, got "
+                f"{self.nonfinite!r}."
+            )
+        clip = config.get("clip_value", NONFINITE_CLIP_VALUE)
+        if not (
+            isinstance(clip, (int, float))
+            and not isinstance(clip, bool)
+            and math.isfinite(clip)
+            and clip > 0
+        ):
+            raise ValueError(
+                f"RSPMultiAgentEnv 'clip_value' must be a finite number > 0, got "
+                f"{clip!r}."
+            )
+        self.clip_value = float(clip)
+        self.num_clipped = 0
+        self.episode_step = 0
         self.task_name, factory = resolve_env(config["env"])
         self.raw_env: ParallelEnv = factory(dict(env_config))
 
@@ -238,6 +283,65 @@ class RSPMultiAgentEnv(MultiAgentEnv):
             raise self._no_state_error(err) from err
 
     def _wrap_obs(self, raw_obs: dict[str, Any]) -> dict[str, dict[str, Any]]:
+        """``_dict_obs`` plus the non-finite check (or clip) of every agent's data."""
+        obs = self._dict_obs(raw_obs)
+        for agent, d in obs.items():
+            if not np.isfinite(d[OBS_KEY]).all():
+                d[OBS_KEY] = self._nonfinite(d[OBS_KEY], agent, "observation")
+        if obs and STATE_KEY in next(iter(obs.values())):
+            state = next(iter(obs.values()))[STATE_KEY]
+            if not np.isfinite(state).all():
+                fixed = self._nonfinite(state, next(iter(obs)), "global state")
+                for d in obs.values():
+                    d[STATE_KEY] = fixed
+        return obs
+
+    def _nonfinite(self, value: Any, agent: str, what: str) -> Any:
+        """Raises on a non-finite value or, with ``nonfinite="clip"``, clips it.
+
+        Args:
+            value: The observation / state array ``[L]`` or the reward (float).
+            agent: Whose data it is.
+            what: "observation", "global state" or "reward".
+
+        Returns:
+            The clipped value (same shape and dtype; a float for a reward).
+
+        Raises:
+            ValueError: In ``"raise"`` mode, naming task, agent, step and the value.
+        """
+        arr = np.asarray(value)
+        bad = ~np.isfinite(arr)
+        if self.nonfinite == "raise":
+            where = np.flatnonzero(bad.reshape(-1)).tolist()
+            shown = arr.reshape(-1)[where[:5]].tolist()
+            raise ValueError(
+                f"Env {self.task_name!r} returned a non-finite {what} for agent "
+                f"{agent!r} at step {self.episode_step} of the episode (0 = reset): "
+                f"{shown} at flat index {where[:5]}"
+                f"{' ...' if len(where) > 5 else ''}. Fix the env, or opt in to "
+                "clipping with the wrapper config nonfinite='clip'."
+            )
+        c = self.clip_value
+        changed = int(bad.sum() + (np.abs(arr[~bad]) > c).sum())
+        if self.num_clipped == 0:
+            logger.warning(
+                "Env %r: clipping a non-finite %s of agent %r at step %d "
+                "(nonfinite='clip', clip_value=%g); further clips are counted in "
+                "num_clipped.",
+                self.task_name,
+                what,
+                agent,
+                self.episode_step,
+                c,
+            )
+        self.num_clipped += changed
+        fixed = np.clip(np.nan_to_num(arr, nan=0.0, posinf=c, neginf=-c), -c, c)
+        if np.ndim(value) == 0:
+            return float(fixed)
+        return fixed.astype(arr.dtype, copy=False)
+
+    def _dict_obs(self, raw_obs: dict[str, Any]) -> dict[str, dict[str, Any]]:
         """Turns the env's observations into the per-agent Dict observations.
 
         Args:
@@ -295,8 +399,13 @@ class RSPMultiAgentEnv(MultiAgentEnv):
         Returns:
             ``(obs, infos)``: ``{agent: Dict obs}`` (see the class docstring) and
             the env's infos unchanged.
+
+        Raises:
+            ValueError: With ``nonfinite="raise"``, on a NaN / inf observation or
+                state.
         """
         raw_obs, infos = self.raw_env.reset(seed=seed, options=options)
+        self.episode_step = 0
         self._finished = set()
         self.agents = list(self.raw_env.agents)
         self._live = set(self.agents)
@@ -327,7 +436,8 @@ class RSPMultiAgentEnv(MultiAgentEnv):
             ``INFO_WON_KEY``).
 
         Raises:
-            ValueError: If ``action_dict`` has an agent that is not live.
+            ValueError: If ``action_dict`` has an agent that is not live, or (with
+                ``nonfinite="raise"``) an observation, state or reward is NaN / inf.
         """
         if not self._live.issuperset(action_dict):
             bad = sorted(set(action_dict) - self._live, key=str)
@@ -336,6 +446,7 @@ class RSPMultiAgentEnv(MultiAgentEnv):
                 f"{self.agents}."
             )
         raw_obs, rew, term, trunc, infos = self.raw_env.step(action_dict)
+        self.episode_step += 1
         finished = self._finished
         obs = self._wrap_obs(raw_obs)
         if finished:
@@ -347,6 +458,9 @@ class RSPMultiAgentEnv(MultiAgentEnv):
             rewards = {a: float(r) for a, r in rew.items()}
             terminateds = {a: bool(d) for a, d in term.items()}
             truncateds = {a: bool(d) for a, d in trunc.items()}
+        for a, r in rewards.items():
+            if not math.isfinite(r):
+                rewards[a] = self._nonfinite(r, a, "reward")
         done_now = [a for a, d in terminateds.items() if d]
         done_now += [a for a, d in truncateds.items() if d]
         if done_now:
