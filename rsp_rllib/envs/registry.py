@@ -20,7 +20,7 @@ from typing import Any
 
 from pettingzoo import ParallelEnv
 
-from rsp_rllib.envs import mpe
+from rsp_rllib.envs import football, mpe
 from rsp_rllib.envs.builtin import DistinctRolesEnv, SameActionEnv
 
 __all__ = [
@@ -339,3 +339,36 @@ register_task(
         extra="",
     )
 )
+
+# Google Research Football academy scenarios (the `football` extra; gfootball is
+# imported when a task is built, and its absence raises FootballMissingError naming
+# the extra and `make football`).
+_GRF_DESCRIPTIONS = {
+    "academy_3_vs_1_with_keeper": (
+        "GRF: 3 attackers vs 1 defender + keeper from the edge of the box; win = score."
+    ),
+    "academy_counterattack_hard": (
+        "GRF: 4 vs 2 counter-attack with keeper; win = score."
+    ),
+    "academy_pass_and_shoot_with_keeper": (
+        "GRF: 2 attackers (one marked) vs 1 defender + keeper; win = score."
+    ),
+    "academy_counterattack_easy": (
+        "GRF: 4 vs 1 counter-attack with keeper; win = score."
+    ),
+}
+for _scenario, _n_agents in football.GRF_SCENARIOS.items():
+    register_task(
+        TaskSpec(
+            name=f"grf/{_scenario}",
+            description=_GRF_DESCRIPTIONS[_scenario],
+            factory=football.football_factory(_scenario),
+            n_agents=_n_agents,
+            has_state=True,
+            has_action_mask=False,
+            has_win=True,
+            ideal_return=1.0,
+            ideal_rsa=None,
+            extra=football.FOOTBALL_EXTRA,
+        )
+    )
