@@ -30,6 +30,9 @@ PZ_ACTION_MASK_KEY = "action_mask"
 
 #: Info key a task sets to True/False at the end of an episode to report a win.
 INFO_WON_KEY = "won"
+#: Info key a task sets every step to say whether the agent is alive (SMAC-style
+#: dead agents stay in the episode with only a no-op; RSA and os leave them out).
+INFO_ALIVE_KEY = "alive"
 
 # ---------------------------------------------------------------------------
 # Batch columns added by this package's connectors.
