@@ -12,6 +12,8 @@ EXAMPLES = sorted(
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
 def test_tuned_example_config_validates(path):
+    if path.stem.startswith("grf_"):  # validate() builds the env: needs gfootball.
+        pytest.importorskip("gfootball")
     spec = importlib.util.spec_from_file_location(path.stem, path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)  # Nothing runs: training is under __main__.
