@@ -85,6 +85,7 @@ class MARLConfigMixin:
         shared_agent_id: bool = NotProvided,
         tau_window: int = NotProvided,
         gate_hidden: list[int] = NotProvided,
+        individual_hidden: int | None = NotProvided,
     ):
         """Revise the shared network with RSP (see ``RSPOptions`` for each option).
 
@@ -102,6 +103,7 @@ class MARLConfigMixin:
             shared_agent_id=shared_agent_id,
             tau_window=tau_window,
             gate_hidden=gate_hidden,
+            individual_hidden=individual_hidden,
         )
         self.sharing_mode = "rsp"
         return self

@@ -31,6 +31,9 @@ class RSPOptions:
         shared_agent_id: Feed the agent-ID one-hot to the shared network, as the base
             method (MAPPO / pymarl2's QMIX) does.
         gate_hidden: Hidden widths of the weight network.
+        individual_hidden: Width of the individual trunk (QMIX: its GRU; MAPPO: each
+            of its hidden layers); None = the shared network's width. A narrower
+            trunk makes RSP cheaper (see the README's performance section).
     """
 
     beta: float = 0.01
@@ -41,6 +44,7 @@ class RSPOptions:
     share_trunk: bool = False
     shared_agent_id: bool = True
     gate_hidden: tuple[int, ...] = (32,)
+    individual_hidden: int | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.beta, (int, float)) or not math.isfinite(self.beta):
@@ -68,6 +72,18 @@ class RSPOptions:
                 f"RSP gate_hidden must be positive widths, got {self.gate_hidden!r}"
             )
         object.__setattr__(self, "gate_hidden", tuple(int(w) for w in self.gate_hidden))
+        w = self.individual_hidden
+        if w is not None and not (isinstance(w, int) and not isinstance(w, bool)):
+            raise ValueError(
+                f"RSP individual_hidden must be an int >= 1 or None, got {w!r}"
+            )
+        if w is not None and w < 1:
+            raise ValueError(f"RSP individual_hidden must be >= 1, got {w!r}")
+        if w is not None and self.share_trunk:
+            raise ValueError(
+                "RSP share_trunk=True puts the individual heads on the shared trunk; "
+                f"individual_hidden={w} has no trunk to size (leave it None)"
+            )
 
     def replace(self, **changes: Any) -> RSPOptions:
         """A copy with ``changes`` applied (validated)."""
@@ -95,6 +111,7 @@ class RSPOptions:
             "gate_hidden": list(self.gate_hidden),
             "share_trunk": self.share_trunk,
             "agent_id_onehot": self.shared_agent_id,
+            "individual_hidden": self.individual_hidden,
         }
 
     @classmethod

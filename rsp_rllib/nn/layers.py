@@ -87,6 +87,25 @@ class SplitLinear(nn.Module):
                 nn.init.orthogonal_(block, gain=gain)
             nn.init.zeros_(self.linear.bias)
 
+    @classmethod
+    def from_linears(cls, layers: Sequence[nn.Linear]) -> SplitLinear:
+        """The fusion of existing layers (same input width), keeping their weights.
+
+        Lets each part keep its own initialisation (e.g. PyTorch's default for
+        pymarl's agent network, orthogonal for the gate).
+        """
+        in_dims = {lin.in_features for lin in layers}
+        if len(in_dims) != 1:
+            raise ValueError(
+                f"SplitLinear.from_linears: layers must read the same input width, "
+                f"got in_features {sorted(in_dims)}"
+            )
+        fused = cls(in_dims.pop(), [lin.out_features for lin in layers], gain=1.0)
+        with torch.no_grad():
+            fused.linear.weight.copy_(torch.cat([lin.weight for lin in layers], 0))
+            fused.linear.bias.copy_(torch.cat([lin.bias for lin in layers], 0))
+        return fused
+
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Args: x ``[B, in]``. Returns one ``[B, out_dims[i]]`` tensor per layer."""
         return self.linear(x).split(self.out_dims, -1)
@@ -187,6 +206,17 @@ class PerAgentMLP(nn.Module):
                 f"PerAgentMLP: expected x [B, in] and agent_index [B], got "
                 f"{tuple(x.shape)} and {tuple(agent_index.shape)}"
             )
+        if len(self.net) == 1:
+            # A linear head: every agent's weights as one [in, n * out] matmul, then
+            # each row keeps its agent's block. Same result as the batched path with
+            # about a third of its cost (no [n, B, in] copy, and the backward of a
+            # gather is a cheap scatter into [B, n, out]).
+            lin: PerAgentLinear = self.net[0]
+            n, d_in, d_out = lin.weight.shape
+            w = lin.weight.permute(1, 0, 2).reshape(d_in, n * d_out)
+            out_all = torch.addmm(lin.bias.reshape(n * d_out), x, w).view(-1, n, d_out)
+            index = agent_index.view(-1, 1, 1).expand(-1, 1, d_out)
+            return out_all.gather(1, index).squeeze(1)
         out_all = self.net(x.unsqueeze(0).expand(self.n_agents, -1, -1))  # [n, B, out]
         rows = torch.arange(x.shape[0], device=x.device)
         return out_all[agent_index, rows]

@@ -14,6 +14,12 @@ agents are folded into the batch dimension and the GRU runs over T in one call.
   ``Q_a = (1 - g(o)) * Q_S(o) + g(o) * Q_I,a(o)``, with a shared Q-network of the
   same shape as above, individual per-agent heads over one individual GRU trunk
   (or the shared trunk), and a weight network g on the agent's observation.
+
+Both compute exactly the networks above, arranged for speed on small CPU batches:
+the agent-ID one-hot enters as an :class:`~rsp_rllib.nn.AgentEmbedding` (its
+columns of the first layer's weight, looked up instead of concatenated), and RSP's
+three readers of the observation (shared fc, individual fc, gate's first layer)
+run as one matmul (:class:`~rsp_rllib.nn.SplitLinear`).
 """
 
 from __future__ import annotations
@@ -24,8 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from rsp_rllib.nn.gating import GateNetwork, mix_outputs
-from rsp_rllib.nn.layers import PerAgentMLP
+from rsp_rllib.nn.gating import mix_outputs
+from rsp_rllib.nn.layers import MLP, AgentEmbedding, PerAgentMLP, SplitLinear
 
 #: Recurrent-state keys.
 H_SHARED = "h"
@@ -33,28 +39,30 @@ H_INDIVIDUAL = "h_ind"
 
 
 class GRUTrunk(nn.Module):
-    """``fc -> ReLU -> GRU``: features of a sequence.
+    """``ReLU -> GRU`` over the output of a first linear layer kept outside.
+
+    The first layer (``fc`` in pymarl) lives with its caller so that it can be
+    fused with other layers that read the same input.
 
     Args:
-        in_dim: Input features.
-        hidden: Width of the fc layer and of the GRU state.
+        hidden: Width of the first layer's output and of the GRU state.
     """
 
-    def __init__(self, in_dim: int, hidden: int) -> None:
+    def __init__(self, hidden: int) -> None:
         super().__init__()
-        if in_dim < 1 or hidden < 1:
-            raise ValueError(
-                f"GRUTrunk: in_dim and hidden must be >= 1, got {in_dim}, {hidden}"
-            )
+        if hidden < 1:
+            raise ValueError(f"GRUTrunk: hidden must be >= 1, got {hidden}")
         self.hidden = hidden
-        self.fc = nn.Linear(in_dim, hidden)
         self.gru = nn.GRU(hidden, hidden, batch_first=True)
 
     def forward(
-        self, x: torch.Tensor, h0: torch.Tensor
+        self, z: torch.Tensor, h0: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Args: x ``[B, T, in]``, h0 ``[B, H]``. Returns ``[B, T, H]``, ``[B, H]``."""
-        y, h = self.gru(F.relu(self.fc(x)), h0.unsqueeze(0).contiguous())
+        """Args: z ``[B, T, H]`` (first-layer pre-activation), h0 ``[B, H]``.
+
+        Returns: features ``[B, T, H]`` and the last state ``[B, H]``.
+        """
+        y, h = self.gru(F.relu(z), h0.unsqueeze(0).contiguous())
         return y, h.squeeze(0)
 
 
@@ -72,6 +80,24 @@ def _check_inputs(
         )
 
 
+def _split_first_layer(
+    obs_dim: int, hidden: int, n_agents: int
+) -> tuple[nn.Linear, AgentEmbedding | None]:
+    """pymarl's ``fc1 = Linear(obs_dim + n_agents, hidden)`` (PyTorch's default
+    init), split into its observation columns and its agent-ID columns."""
+    fc = nn.Linear(obs_dim + n_agents, hidden)
+    obs_part = nn.Linear(obs_dim, hidden)
+    with torch.no_grad():
+        obs_part.weight.copy_(fc.weight[:, :obs_dim])
+        obs_part.bias.copy_(fc.bias)
+    if n_agents == 0:
+        return obs_part, None
+    embedding = AgentEmbedding(n_agents, hidden)
+    with torch.no_grad():
+        embedding.weight.copy_(fc.weight[:, obs_dim:].T)
+    return obs_part, embedding
+
+
 class RecurrentQNetwork(nn.Module):
     """pymarl's GRU agent: ``Linear -> ReLU -> GRU -> Linear`` to Q-values.
 
@@ -80,7 +106,7 @@ class RecurrentQNetwork(nn.Module):
         n_actions: Actions A.
         n_agents: Agents n (size of the ID one-hot).
         hidden: GRU width (pymarl2: 64).
-        agent_id_onehot: Append the agent-ID one-hot to the observation.
+        agent_id_onehot: Feed the agent-ID one-hot to the first layer.
     """
 
     def __init__(
@@ -96,12 +122,32 @@ class RecurrentQNetwork(nn.Module):
         self.obs_dim = obs_dim
         self.n_agents = n_agents
         self.agent_id_onehot = agent_id_onehot
-        self.trunk = GRUTrunk(obs_dim + (n_agents if agent_id_onehot else 0), hidden)
+        self.input_layer, self.agent_embedding = _split_first_layer(
+            obs_dim, hidden, n_agents if agent_id_onehot else 0
+        )
+        self.trunk = GRUTrunk(hidden)
         self.head = nn.Linear(hidden, n_actions)
 
     def initial_state(self) -> dict[str, torch.Tensor]:
         """``{"h": zeros [H]}`` (one row; batch it)."""
         return {H_SHARED: torch.zeros(self.trunk.hidden)}
+
+    def q_from_first_layer(
+        self, z: torch.Tensor, agent_index: torch.Tensor, h0: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The network after its first layer's observation part.
+
+        Args:
+            z: ``input_layer(obs)`` ``[B, T, H]``.
+            agent_index: ``[B, T]``.
+            h0: ``[B, H]``.
+
+        Returns: Q ``[B, T, A]``, GRU features ``[B, T, H]`` and the last state.
+        """
+        if self.agent_embedding is not None:
+            z = z + self.agent_embedding(agent_index)
+        y, h = self.trunk(z, h0)
+        return self.head(y), y, h
 
     def forward(
         self,
@@ -111,36 +157,35 @@ class RecurrentQNetwork(nn.Module):
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """See the module docstring; ``extra`` is empty."""
         _check_inputs(type(self).__name__, obs, agent_index, self.obs_dim)
-        x = obs
-        if self.agent_id_onehot:
-            x = torch.cat(
-                [obs, F.one_hot(agent_index, self.n_agents).to(obs.dtype)], -1
-            )
-        y, h = self.trunk(x, state[H_SHARED])
-        return self.head(y), {H_SHARED: h}, {}
+        q, _, h = self.q_from_first_layer(
+            self.input_layer(obs), agent_index, state[H_SHARED]
+        )
+        return q, {H_SHARED: h}, {}
 
 
 class RSPRecurrentQNetwork(nn.Module):
     """RSP's revised shared Q-network: ``(1 - g) * Q_S + g * Q_I,a`` (Eq. 8).
 
-    * Q_S: the plain shared network (``GRUTrunk`` + linear head), fed the agent-ID
+    * Q_S: the plain shared network (``RecurrentQNetwork``), fed the agent-ID
       one-hot when ``shared_agent_id`` (like the base method).
     * Q_I,a: one linear head per agent (head a only gets gradient from agent a's
-      rows) over an individual GRU trunk shared by all individual heads; with
-      ``share_trunk`` the heads sit on the shared network's GRU features instead.
-    * g: :class:`~rsp_rllib.nn.GateNetwork` on the agent's raw observation, one
-      scalar per row and timestep; ``gate=False`` gives the Eq. 7 sum
-      ``Q_S + Q_I,a`` (the "no weight network" ablation).
+      rows) over an individual ``fc -> ReLU -> GRU`` trunk shared by all individual
+      heads; with ``share_trunk`` the heads sit on the shared network's GRU
+      features instead.
+    * g: the weight network, an MLP (tanh hidden layers, sigmoid output) on the
+      agent's raw observation, one scalar per row and timestep; ``gate=False``
+      gives the Eq. 7 sum ``Q_S + Q_I,a`` (the "no weight network" ablation).
 
     Args:
         obs_dim: Observation features L.
         n_actions: Actions A.
         n_agents: Agents n.
-        hidden: GRU width of both trunks.
+        hidden: GRU width of the shared network.
         shared_agent_id: Agent-ID one-hot into the shared network.
         share_trunk: Individual heads on the shared trunk.
         gate: Use the weight network (else the Eq. 7 sum).
         gate_hidden: Hidden widths of the weight network.
+        individual_hidden: GRU width of the individual trunk (``None``: ``hidden``).
     """
 
     def __init__(
@@ -154,22 +199,49 @@ class RSPRecurrentQNetwork(nn.Module):
         share_trunk: bool = False,
         gate: bool = True,
         gate_hidden: Sequence[int] = (32,),
+        individual_hidden: int | None = None,
     ) -> None:
         super().__init__()
+        if gate and not gate_hidden:
+            raise ValueError("RSPRecurrentQNetwork: gate_hidden must not be empty")
+        if share_trunk and individual_hidden not in (None, hidden):
+            raise ValueError(
+                "RSPRecurrentQNetwork: share_trunk puts the individual heads on the "
+                f"shared trunk (width {hidden}); individual_hidden="
+                f"{individual_hidden} contradicts it"
+            )
         self.obs_dim = obs_dim
         self.n_agents = n_agents
-        self.shared_agent_id = shared_agent_id
         self.shared = RecurrentQNetwork(
             obs_dim, n_actions, n_agents, hidden=hidden, agent_id_onehot=shared_agent_id
         )
-        self.individual_trunk = None if share_trunk else GRUTrunk(obs_dim, hidden)
+        first = [self.shared.input_layer]
+        if share_trunk:
+            self.individual_trunk = None
+            ind_width = hidden
+        else:
+            ind_width = hidden if individual_hidden is None else int(individual_hidden)
+            self.individual_trunk = GRUTrunk(ind_width)
+            first.append(nn.Linear(obs_dim, ind_width))
         self.individual_heads = PerAgentMLP(
-            hidden, [], n_actions, n_agents=n_agents, out_gain=1.0
+            ind_width, [], n_actions, n_agents=n_agents, out_gain=1.0
         )
-        self.gate = GateNetwork(obs_dim, gate_hidden) if gate else None
+        if gate:
+            gate_mlp = MLP(
+                obs_dim, list(gate_hidden), 1, activation="tanh", out_gain=0.01
+            )
+            first.append(gate_mlp[0])
+            # The weight network after its (fused) first layer.
+            self.gate_rest = nn.Sequential(*list(gate_mlp)[1:])
+        else:
+            self.gate_rest = None
+        # One matmul for every first layer that reads the observation; the shared
+        # network's own copy is dropped (its weights now live in the fusion).
+        self.input_layer = SplitLinear.from_linears(first)
+        self.shared.input_layer = None
 
     def initial_state(self) -> dict[str, torch.Tensor]:
-        """``{"h": zeros [H]}`` plus ``{"h_ind": zeros [H]}`` with its own trunk."""
+        """``{"h": zeros [H]}`` plus ``{"h_ind": zeros [H_ind]}`` with its own trunk."""
         state = self.shared.initial_state()
         if self.individual_trunk is not None:
             state[H_INDIVIDUAL] = torch.zeros(self.individual_trunk.hidden)
@@ -184,24 +256,23 @@ class RSPRecurrentQNetwork(nn.Module):
         """See the module docstring; ``extra`` holds the gate ``"gate"`` ``[B, T]``."""
         _check_inputs(type(self).__name__, obs, agent_index, self.obs_dim)
         b, t = obs.shape[:2]
-        shared_net = self.shared
-        x = obs
-        if self.shared_agent_id:
-            x = torch.cat(
-                [obs, F.one_hot(agent_index, self.n_agents).to(obs.dtype)], -1
-            )
-        y_shared, h_shared = shared_net.trunk(x, state[H_SHARED])
-        q_shared = shared_net.head(y_shared)  # [B, T, A]
+        parts = self.input_layer(obs)
+        q_shared, y_shared, h_shared = self.shared.q_from_first_layer(
+            parts[0], agent_index, state[H_SHARED]
+        )
         next_state = {H_SHARED: h_shared}
         if self.individual_trunk is None:
             y_ind = y_shared
         else:
             y_ind, next_state[H_INDIVIDUAL] = self.individual_trunk(
-                obs, state[H_INDIVIDUAL]
+                parts[1], state[H_INDIVIDUAL]
             )
-        flat_idx = agent_index.reshape(b * t)
-        q_ind = self.individual_heads(y_ind.reshape(b * t, -1), flat_idx)
-        g = None if self.gate is None else self.gate(obs.reshape(b * t, -1))
+        q_ind = self.individual_heads(
+            y_ind.reshape(b * t, -1), agent_index.reshape(b * t)
+        )
+        g = None
+        if self.gate_rest is not None:
+            g = torch.sigmoid(self.gate_rest(parts[-1].reshape(b * t, -1))).squeeze(-1)
         q = mix_outputs(q_shared.reshape(b * t, -1), q_ind, g).view(b, t, -1)
         extra = {} if g is None else {"gate": g.view(b, t)}
         return q, next_state, extra

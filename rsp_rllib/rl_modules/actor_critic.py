@@ -20,7 +20,8 @@ agent's index arrives as the batch column ``rsp_agent_index`` (added by
 used): ``n_agents``, ``hidden`` (default [64, 64]), ``activation`` ("tanh"),
 ``agent_id_onehot`` (bool), ``critic_input`` ("obs" or "state"), ``critic_hidden``,
 and for RSP ``gate`` ("learned" | "none"), ``gate_hidden`` ([32]),
-``share_trunk`` (bool), ``individual_hidden``.
+``share_trunk`` (bool), ``individual_hidden`` (None, an int for every layer, or
+widths).
 """
 
 from __future__ import annotations
@@ -347,7 +348,10 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
         if cfg["gate"] not in _GATES:
             raise ValueError(f"gate must be one of {_GATES}, got {cfg['gate']!r}")
         act = cfg["activation"]
-        ind_hidden = list(cfg["individual_hidden"] or cfg["hidden"])
+        ind_hidden = cfg["individual_hidden"] or cfg["hidden"]
+        if isinstance(ind_hidden, int):  # One width for every individual layer.
+            ind_hidden = [ind_hidden] * len(cfg["hidden"])
+        ind_hidden = list(ind_hidden)
         gate_hidden = list(cfg["gate_hidden"])
         self.shared = _SharedNet(
             self.obs_dim,

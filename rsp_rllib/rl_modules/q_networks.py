@@ -30,7 +30,8 @@ Layouts:
 ``model_config`` keys: ``n_agents`` (required), ``hidden`` (GRU width, 64),
 ``agent_id_onehot`` (True), ``epsilon_start`` (1.0), ``epsilon_finish`` (0.05),
 ``epsilon_anneal_steps`` (100_000), and for RSP ``gate`` ("learned" | "none"),
-``gate_hidden`` ([32]), ``share_trunk`` (False). RLlib's ``DefaultModelConfig``
+``gate_hidden`` ([32]), ``share_trunk`` (False), ``individual_hidden`` (None: the
+GRU width). RLlib's ``DefaultModelConfig``
 keys are accepted and ignored.
 """
 
@@ -64,6 +65,7 @@ _DEFAULTS: dict[str, Any] = {
     "gate": "learned",
     "gate_hidden": [32],
     "share_trunk": False,
+    "individual_hidden": None,  # None: same as "hidden".
 }
 _RLLIB_MODEL_KEYS = {f.name for f in dataclasses.fields(DefaultModelConfig)}
 _GATES = ("learned", "none")
@@ -283,6 +285,7 @@ class RSPRecurrentQModule(RecurrentQModule):
             share_trunk=cfg["share_trunk"],
             gate=cfg["gate"] == "learned",
             gate_hidden=cfg["gate_hidden"],
+            individual_hidden=cfg["individual_hidden"],
         )
 
 

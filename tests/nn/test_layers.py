@@ -29,6 +29,18 @@ def test_per_agent_mlp_rows_use_their_agents_network():
     assert not torch.allclose(same[0], same[1])
 
 
+def test_per_agent_linear_head_equals_each_agents_own_layer():
+    torch.manual_seed(0)
+    net = PerAgentMLP(4, [], 3, n_agents=3)
+    x = torch.randn(7, 4)
+    idx = torch.tensor([2, 0, 1, 1, 0, 2, 2])
+    lin = net.net[0]
+    expected = torch.stack(
+        [x[b] @ lin.weight[idx[b]] + lin.bias[idx[b], 0] for b in range(7)]
+    )
+    torch.testing.assert_close(net(x, idx), expected)
+
+
 def test_individual_head_gets_no_gradient_from_other_agents():
     torch.manual_seed(0)
     net = PerAgentMLP(4, [], 3, n_agents=3)

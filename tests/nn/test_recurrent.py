@@ -62,10 +62,52 @@ def test_rsp_network_without_gate_sums():
     idx = torch.zeros(2, 3, dtype=torch.long)
     q, _, extra = net(obs, idx, _state(net, 2))
     assert extra == {}
-    shared, _, _ = net.shared(obs, idx, {H_SHARED: torch.zeros(2, 8)})
-    y, _ = net.individual_trunk(obs, torch.zeros(2, 8))
+    z_shared, z_ind = net.input_layer(obs)
+    shared, _, _ = net.shared.q_from_first_layer(z_shared, idx, torch.zeros(2, 8))
+    y, _ = net.individual_trunk(z_ind, torch.zeros(2, 8))
     ind = net.individual_heads(y.reshape(6, -1), idx.reshape(6)).view(2, 3, -1)
     torch.testing.assert_close(q, shared + ind)
+
+
+def test_fused_layout_computes_pymarls_network():
+    """Embedding + split first layer == pymarl's fc1(cat(obs, one_hot)) network."""
+    torch.manual_seed(0)
+    net = RecurrentQNetwork(5, 4, 3, hidden=8)
+    obs = torch.randn(6, 4, 5)
+    idx = torch.arange(3).repeat(2).unsqueeze(1).expand(6, 4)
+    w = torch.cat([net.input_layer.weight, net.agent_embedding.weight.T], 1)
+    x = torch.cat([obs, torch.nn.functional.one_hot(idx, 3).float()], -1)
+    z = torch.relu(x @ w.T + net.input_layer.bias)
+    y, _ = net.trunk.gru(z, torch.zeros(1, 6, 8))
+    q, _, _ = net(obs, idx, _state(net, 6))
+    torch.testing.assert_close(q, net.head(y))
+
+
+@pytest.mark.parametrize("share_trunk", [False, True])
+def test_rsp_network_parts_each_read_their_block_of_the_fused_layer(share_trunk):
+    torch.manual_seed(0)
+    net = RSPRecurrentQNetwork(5, 4, 3, hidden=8, share_trunk=share_trunk)
+    expected = [8] + ([] if share_trunk else [8]) + [32]
+    assert net.input_layer.out_dims == expected
+    assert net.shared.input_layer is None  # Its weights live in the fusion.
+    obs = torch.randn(3, 2, 5)
+    idx = torch.arange(3).unsqueeze(1).expand(3, 2)
+    _, _, extra = net(obs, idx, _state(net, 3))
+    g_alone = torch.sigmoid(net.gate_rest(net.input_layer(obs)[-1])).squeeze(-1)
+    torch.testing.assert_close(extra["gate"], g_alone)
+
+
+def test_individual_trunk_width_is_configurable():
+    net = RSPRecurrentQNetwork(5, 4, 3, hidden=16, individual_hidden=8)
+    assert net.initial_state()[H_INDIVIDUAL].shape == (8,)
+    q, state, _ = net(
+        torch.randn(3, 2, 5),
+        torch.arange(3).unsqueeze(1).expand(3, 2),
+        _state(net, 3),
+    )
+    assert q.shape == (3, 2, 4) and state[H_INDIVIDUAL].shape == (3, 8)
+    with pytest.raises(ValueError, match="individual_hidden=8 contradicts"):
+        RSPRecurrentQNetwork(5, 4, 3, hidden=16, share_trunk=True, individual_hidden=8)
 
 
 def test_bad_input_shapes():
