@@ -30,7 +30,6 @@ import dataclasses
 import math
 from typing import Any
 
-import gymnasium as gym
 import torch
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis.value_function_api import ValueFunctionAPI
@@ -48,6 +47,7 @@ from rsp_rllib.nn import (
     mix_outputs,
 )
 from rsp_rllib.nn.layers import activation_class
+from rsp_rllib.rl_modules.spaces import flat_dim, parse_agent_spaces
 
 _DEFAULTS: dict[str, Any] = {
     "hidden": None,  # None: RLlib's ``fcnet_hiddens`` if given, else [64, 64].
@@ -68,12 +68,6 @@ _TRUNKS = ("mlp", "gru")
 #: Keys of the recurrent state (``Columns.STATE_IN`` / ``STATE_OUT``).
 H_SHARED, H_INDIVIDUAL = "h_shared", "h_individual"
 _CRITIC_INPUTS = ("obs", "state")
-
-
-def _flat_dim(space: gym.Space, what: str) -> int:
-    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
-        raise ValueError(f"{what} must be a 1-D Box, got {space}")
-    return int(space.shape[0])
 
 
 class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
@@ -113,28 +107,14 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
             )
         self.recurrent = cfg["trunk"] == "gru"
         self.cfg = cfg
-        if not isinstance(self.action_space, gym.spaces.Discrete):
-            raise ValueError(
-                f"{type(self).__name__} supports Discrete action spaces only, got "
-                f"{self.action_space}"
-            )
-        self.n_actions = int(self.action_space.n)
-
-        space = self.observation_space
-        self._dict_obs = isinstance(space, gym.spaces.Dict)
-        if self._dict_obs:
-            if C.OBS_KEY not in space.spaces:
-                raise ValueError(
-                    f"Dict observation space needs key {C.OBS_KEY!r}, got keys "
-                    f"{list(space.spaces)}"
-                )
-            self.obs_dim = _flat_dim(space[C.OBS_KEY], f"observation[{C.OBS_KEY!r}]")
-            self._has_mask = C.ACTION_MASK_KEY in space.spaces
-            state_space = space.spaces.get(C.STATE_KEY)
-        else:
-            self.obs_dim = _flat_dim(space, "observation space")
-            self._has_mask = False
-            state_space = None
+        spaces = parse_agent_spaces(
+            self.observation_space, self.action_space, type(self).__name__
+        )
+        self.n_actions = spaces.n_actions
+        self._dict_obs = spaces.dict_obs
+        self.obs_dim = spaces.obs_dim
+        self._has_mask = spaces.has_mask
+        state_space = spaces.state_space
 
         n_agents = cfg["n_agents"]
         if self.needs_agent_index or cfg["agent_id_onehot"]:
@@ -155,10 +135,11 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
                 raise ValueError(
                     "critic_input='state' (a centralized critic) needs a global state: "
                     f"the observation space must be a Dict with key {C.STATE_KEY!r}, "
-                    f"got {space}. Wrap the env with rsp_rllib.envs.RSPMultiAgentEnv "
-                    "(with_state=True) or use critic_input='obs'."
+                    f"got {self.observation_space}. Wrap the env with "
+                    "rsp_rllib.envs.RSPMultiAgentEnv (with_state=True) or use "
+                    "critic_input='obs'."
                 )
-            critic_in = _flat_dim(state_space, f"observation[{C.STATE_KEY!r}]")
+            critic_in = flat_dim(state_space, f"observation[{C.STATE_KEY!r}]")
         else:
             critic_in = self.obs_dim
         # Running (debiased) mean and mean of squares of the value targets, for

@@ -40,7 +40,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-import gymnasium as gym
 import torch
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.learner.utils import make_target_network
@@ -55,6 +54,7 @@ from rsp_rllib import constants as C
 from rsp_rllib.nn.action_selection import epsilon_greedy, linear_epsilon
 from rsp_rllib.nn.mixers import Mixer
 from rsp_rllib.nn.recurrent import RecurrentQNetwork, RSPRecurrentQNetwork
+from rsp_rllib.rl_modules.spaces import flat_dim, parse_agent_spaces
 
 _DEFAULTS: dict[str, Any] = {
     "hidden": 64,
@@ -69,12 +69,6 @@ _DEFAULTS: dict[str, Any] = {
 }
 _RLLIB_MODEL_KEYS = {f.name for f in dataclasses.fields(DefaultModelConfig)}
 _GATES = ("learned", "none")
-
-
-def _flat_dim(space: gym.Space, what: str) -> int:
-    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
-        raise ValueError(f"{what} must be a 1-D Box, got {space}")
-    return int(space.shape[0])
 
 
 class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
@@ -108,25 +102,13 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
             raise ValueError(f"hidden must be an int >= 1, got {cfg['hidden']!r}")
         self.cfg = cfg
         self.n_agents = n_agents
-        if not isinstance(self.action_space, gym.spaces.Discrete):
-            raise ValueError(
-                f"{type(self).__name__} supports Discrete action spaces only, got "
-                f"{self.action_space}"
-            )
-        self.n_actions = int(self.action_space.n)
-        space = self.observation_space
-        self._dict_obs = isinstance(space, gym.spaces.Dict)
-        if self._dict_obs:
-            if C.OBS_KEY not in space.spaces:
-                raise ValueError(
-                    f"Dict observation space needs key {C.OBS_KEY!r}, got keys "
-                    f"{list(space.spaces)}"
-                )
-            self.obs_dim = _flat_dim(space[C.OBS_KEY], f"observation[{C.OBS_KEY!r}]")
-            self._has_mask = C.ACTION_MASK_KEY in space.spaces
-        else:
-            self.obs_dim = _flat_dim(space, "observation space")
-            self._has_mask = False
+        spaces = parse_agent_spaces(
+            self.observation_space, self.action_space, type(self).__name__
+        )
+        self.n_actions = spaces.n_actions
+        self._dict_obs = spaces.dict_obs
+        self.obs_dim = spaces.obs_dim
+        self._has_mask = spaces.has_mask
         self.net = self._build_net()
         self._initial = dict(self.net.initial_state())
 
@@ -310,7 +292,7 @@ class MixerModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
                 f"rsp_rllib.nn.mixers.Mixer, got {mixer_class!r}"
             )
         space = self.observation_space
-        state_dim = _flat_dim(space, "MixerModule's observation space (the state)")
+        state_dim = flat_dim(space, "MixerModule's observation space (the state)")
         self.mixer: Mixer = mixer_class(
             int(cfg["n_agents"]), state_dim, **dict(cfg.get("mixer_config") or {})
         )
