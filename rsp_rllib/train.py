@@ -122,6 +122,80 @@ def progress_line(
     )
 
 
+def configure_evaluation(config: Any, eval_every_steps: int) -> Any:
+    """Greedy evaluation every ``eval_every_steps`` env steps (``EVAL_EPISODES``).
+
+    The interval is rounded to whole iterations: PPO's train batch or QMIX's
+    (episodic) minimum sample timesteps per iteration. Evaluation runs on a local
+    env runner with exploration off.
+
+    Args:
+        config: An ``AlgorithmConfig`` of this package (changed in place).
+        eval_every_steps: Env steps between evaluations, >= 1.
+
+    Returns:
+        ``config``.
+    """
+    if eval_every_steps < 1:
+        raise ValueError(f"eval_every_steps must be >= 1, got {eval_every_steps}")
+    per_iter = max(
+        1,
+        int(config.train_batch_size_per_learner or 0),
+        int(config.min_sample_timesteps_per_iteration or 0),
+    )
+    return config.evaluation(
+        evaluation_interval=max(1, round(eval_every_steps / per_iter)),
+        evaluation_duration=EVAL_EPISODES,
+        evaluation_duration_unit="episodes",
+        evaluation_num_env_runners=0,
+        evaluation_config={"explore": False},
+    )
+
+
+def build_config(
+    *,
+    algo: str,
+    env: str,
+    seed: int,
+    beta: float | None = None,
+    env_config: dict[str, Any] | None = None,
+    num_env_runners: int = 0,
+    num_envs_per_env_runner: int | None = None,
+    eval_every_steps: int | None = 20_000,
+    trunk: str | None = None,
+) -> Any:
+    """The config of one run, as ``rsp-rllib train`` and the sweeps build it.
+
+    Args:
+        algo: Algorithm name (``rsp-rllib list-algos``).
+        env: Task name or ``package.module:factory``.
+        seed: Seed.
+        beta: Preference-loss weight (RSP variants only; None = the default).
+        env_config: Keyword arguments of the task's factory.
+        num_env_runners: Remote env runners (0 = sample in the algorithm's process).
+        num_envs_per_env_runner: Vectorized envs per runner (None = the default).
+        eval_every_steps: Greedy evaluation interval in env steps (None = off).
+        trunk: Actor trunk of MAPPO variants ("mlp" / "gru"; None = the default).
+
+    Returns:
+        The ``AlgorithmConfig`` (not built).
+    """
+    variant = get_algorithm(algo)
+    if beta is not None and not variant.uses_beta:
+        raise ValueError(f"--beta applies to RSP variants only, not {algo!r}")
+    config = variant.build(beta).task(env, env_config).debugging(seed=seed)
+    if trunk is not None:
+        if not hasattr(config, "network"):
+            raise ValueError(f"--trunk applies to MAPPO variants only, not {algo!r}")
+        config.network(trunk=trunk)
+    config.env_runners(num_env_runners=num_env_runners)
+    if num_envs_per_env_runner is not None:
+        config.env_runners(num_envs_per_env_runner=num_envs_per_env_runner)
+    if eval_every_steps is not None:
+        configure_evaluation(config, eval_every_steps)
+    return config
+
+
 def run_training(
     *,
     algo: str,
@@ -151,35 +225,19 @@ def run_training(
     import ray
 
     variant = get_algorithm(algo)
-    if beta is not None and not variant.uses_beta:
-        raise ValueError(f"--beta applies to RSP variants only, not {algo!r}")
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
-    config = variant.build(beta).task(env, env_config).debugging(seed=seed)
-    if trunk is not None:
-        if not hasattr(config, "network"):
-            raise ValueError(f"--trunk applies to MAPPO variants only, not {algo!r}")
-        config.network(trunk=trunk)
-    config.env_runners(num_env_runners=num_env_runners)
-    if num_envs_per_env_runner is not None:
-        config.env_runners(num_envs_per_env_runner=num_envs_per_env_runner)
-    if eval_every_steps is not None:
-        if eval_every_steps < 1:
-            raise ValueError(f"eval_every_steps must be >= 1, got {eval_every_steps}")
-        # Env steps per iteration: PPO's train batch; QMIX's (episodic) minimum
-        # sample timesteps per iteration.
-        per_iter = max(
-            1,
-            int(config.train_batch_size_per_learner or 0),
-            int(config.min_sample_timesteps_per_iteration or 0),
-        )
-        config.evaluation(
-            evaluation_interval=max(1, round(eval_every_steps / per_iter)),
-            evaluation_duration=EVAL_EPISODES,
-            evaluation_duration_unit="episodes",
-            evaluation_num_env_runners=0,
-            evaluation_config={"explore": False},
-        )
+    config = build_config(
+        algo=algo,
+        env=env,
+        seed=seed,
+        beta=beta,
+        env_config=env_config,
+        num_env_runners=num_env_runners,
+        num_envs_per_env_runner=num_envs_per_env_runner,
+        eval_every_steps=eval_every_steps,
+        trunk=trunk,
+    )
     out_dir = Path(out) if out is not None else None
     options = config.rsp_options
     eff_beta = None if options is None else options.beta
