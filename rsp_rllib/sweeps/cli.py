@@ -1,0 +1,295 @@
+"""Command-line options of a sweep: ``rsp-rllib sweep NAME`` and ``tune_sweeps/*.py``.
+
+Both call :func:`run_from_args` with the same options, so a script in
+``tune_sweeps/`` is the same thing as the subcommand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import re
+import sys
+from typing import Any
+
+from rsp_rllib.sweeps.grids import SWEEPS, SweepPlan, plan_sweep
+from rsp_rllib.sweeps.storage import absolute, join
+
+#: Tune's conventional storage folder.
+DEFAULT_STORAGE = "~/ray_results"
+#: The results dataset's folder under the storage path (unless --results).
+RESULTS_DIRNAME = "rsp_results"
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+#: Plan fields that define the grid (compared on --resume).
+_GRID_FIELDS = (
+    "sweep",
+    "runs",
+    "tasks",
+    "seeds",
+    "budget",
+    "eval_every",
+    "checkpoint_every",
+    "env_config",
+    "num_env_runners",
+    "num_envs_per_env_runner",
+    "gpus_per_learner",
+)
+
+
+def _pos_int(s: str) -> int:
+    v = int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {s}")
+    return v
+
+
+def _nonneg_int(s: str) -> int:
+    v = int(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {s}")
+    return v
+
+
+def _nonneg_float(s: str) -> float:
+    v = float(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {s}")
+    return v
+
+
+def _name(s: str) -> str:
+    if not _NAME_RE.match(s):
+        raise argparse.ArgumentTypeError(
+            f"--name must be letters, digits, '_', '.', '-' (a folder and partition "
+            f"name), got {s!r}"
+        )
+    return s
+
+
+def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of one sweep (everything but its name)."""
+    p.add_argument(
+        "--smoke", action="store_true", help="the small size (minutes on 2 cores)"
+    )
+    p.add_argument(
+        "--name",
+        type=_name,
+        default=None,
+        help="name of this sweep run (experiments and results partition); "
+        "default NAME or NAME-smoke",
+    )
+    p.add_argument("--algos", nargs="+", default=None, help="algorithm names")
+    p.add_argument("--tasks", nargs="+", default=None, help="task names")
+    p.add_argument("--seeds", type=_pos_int, default=None, help="number of seeds")
+    p.add_argument(
+        "--betas",
+        nargs="+",
+        type=_nonneg_float,
+        default=None,
+        help="preference-loss weights for the RSP variants",
+    )
+    p.add_argument("--budget", type=_pos_int, default=None, help="env steps per trial")
+    p.add_argument(
+        "--eval-every",
+        type=_pos_int,
+        default=None,
+        metavar="STEPS",
+        help="greedy evaluation (32 episodes) every STEPS env steps and at the end",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=_pos_int,
+        default=None,
+        metavar="ITERS",
+        help="checkpoint every ITERS iterations (and at the end)",
+    )
+    p.add_argument(
+        "--env-config",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="keyword arguments for every task's factory",
+    )
+    p.add_argument(
+        "--num-env-runners",
+        type=_nonneg_int,
+        default=0,
+        help="remote env runners per trial (each one more CPU)",
+    )
+    p.add_argument("--num-envs-per-env-runner", type=_pos_int, default=None)
+    p.add_argument(
+        "--gpus-per-learner",
+        type=_nonneg_float,
+        default=0.0,
+        help="GPUs of each trial's learner (fractions pack several trials per GPU)",
+    )
+    p.add_argument(
+        "--storage",
+        default=DEFAULT_STORAGE,
+        metavar="PATH_OR_URI",
+        help="Tune storage: a local path or a URI such as s3://bucket/prefix "
+        f"(default {DEFAULT_STORAGE})",
+    )
+    p.add_argument(
+        "--results",
+        default=None,
+        metavar="PATH_OR_URI",
+        help=f"results dataset (default STORAGE/{RESULTS_DIRNAME})",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted sweep from its checkpoints (same options)",
+    )
+    p.add_argument(
+        "--max-concurrent",
+        type=_pos_int,
+        default=None,
+        help="most trials at once (default: as the cluster's resources allow)",
+    )
+    p.add_argument(
+        "--max-failures", type=_nonneg_int, default=0, help="retries of a failed trial"
+    )
+    p.add_argument(
+        "--num-cpus",
+        type=_pos_int,
+        default=None,
+        help="CPUs of the local Ray started when no cluster is given (default all)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster to join (default: $RAY_ADDRESS, as inside `ray job "
+        "submit`, else a new local Ray)",
+    )
+    p.add_argument(
+        "--report-every",
+        type=float,
+        default=30.0,
+        metavar="SECONDS",
+        help="seconds between Tune's progress tables",
+    )
+
+
+def _plan(sweep: str, args: argparse.Namespace) -> SweepPlan:
+    from rsp_rllib.cli import parse_env_config
+
+    return plan_sweep(
+        sweep,
+        smoke=args.smoke,
+        name=args.name,
+        algos=args.algos,
+        tasks=args.tasks,
+        seeds=args.seeds,
+        betas=args.betas,
+        budget=args.budget,
+        eval_every=args.eval_every,
+        checkpoint_every=args.checkpoint_every,
+        env_config=parse_env_config(args.env_config),
+        num_env_runners=args.num_env_runners,
+        num_envs_per_env_runner=args.num_envs_per_env_runner,
+        gpus_per_learner=args.gpus_per_learner,
+    )
+
+
+def _check_same_grid(saved: SweepPlan, given: SweepPlan) -> None:
+    a, b = dataclasses.asdict(saved), dataclasses.asdict(given)
+    diff = {k: (a[k], b[k]) for k in _GRID_FIELDS if a[k] != b[k]}
+    if diff:
+        lines = "; ".join(
+            f"{k}: saved {v[0]!r}, given {v[1]!r}" for k, v in diff.items()
+        )
+        raise ValueError(
+            f"--resume: the options differ from those sweep {saved.name!r} was "
+            f"started with ({lines}); rerun the original command with --resume"
+        )
+
+
+def _init_ray(args: argparse.Namespace) -> bool:
+    """Joins the given cluster or starts a local Ray; False if already running."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    address = args.address or os.environ.get("RAY_ADDRESS")
+    if address:
+        ray.init(address=address)
+    else:
+        ray.init(num_cpus=args.num_cpus, include_dashboard=False)
+    return True
+
+
+def run_from_args(sweep: str, args: argparse.Namespace) -> int:
+    """Plans, runs (or resumes) and collects a sweep; returns the exit status."""
+    from rsp_rllib.sweeps.tuner import load_plan, run_sweep
+
+    storage = absolute(args.storage)
+    results = absolute(args.results) if args.results else join(storage, RESULTS_DIRNAME)
+    try:
+        plan = _plan(sweep, args)  # Validates every name and number first.
+        if args.resume:
+            saved = load_plan(storage, plan.name)
+            _check_same_grid(saved, plan)
+            plan = saved
+    except (ValueError, FileNotFoundError, argparse.ArgumentTypeError) as e:
+        print(f"rsp-rllib sweep: error: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"[sweep] {plan.name}: {plan.num_trials} trials ({len(plan.runs)} runs x "
+        f"{len(plan.tasks)} tasks x {len(plan.seeds)} seeds), {plan.budget} env "
+        f"steps each; storage {storage}; results {results}",
+        flush=True,
+    )
+    import ray
+    import torch
+
+    from rsp_rllib.sweeps.results import collect, write_results
+
+    torch.set_num_threads(1)
+    written: dict[str, Any] = {}
+
+    def save(plan: SweepPlan, grids: list[Any]) -> None:
+        df = collect(grids)
+        written["path"] = write_results(df, results, plan.name)
+        written["df"] = df
+
+    started = _init_ray(args)
+    try:
+        run_sweep(
+            plan,
+            storage=storage,
+            resume=args.resume,
+            max_concurrent=args.max_concurrent,
+            max_failures=args.max_failures,
+            report_every_s=args.report_every,
+            on_experiment_done=save,
+        )
+    except FileExistsError as e:
+        print(f"rsp-rllib sweep: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if started:
+            ray.shutdown()
+    df = written["df"]
+    trials = df.groupby("trial_id").agg(
+        complete=("trial_complete", "first"), status=("trial_status", "first")
+    )
+    n_ok = int(((trials["status"] == "ok") & trials["complete"]).sum())
+    print(
+        f"[sweep] {plan.name}: {n_ok}/{plan.num_trials} trials complete, "
+        f"{len(df)} rows -> {written['path']}\n"
+        f"[sweep] report: rsp-rllib report {results}",
+        flush=True,
+    )
+    return 0 if n_ok == plan.num_trials else 1
+
+
+def main(sweep: str, argv: list[str] | None = None) -> int:
+    """Entry point of ``tune_sweeps/<sweep>.py``."""
+    p = argparse.ArgumentParser(
+        prog=f"tune_sweeps/{sweep}.py", description=SWEEPS[sweep].description
+    )
+    add_sweep_arguments(p)
+    return run_from_args(sweep, p.parse_args(argv))

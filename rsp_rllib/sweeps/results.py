@@ -1,0 +1,227 @@
+"""Tune ResultGrids -> one tidy Parquet dataset, partitioned by sweep.
+
+One row per (trial, training iteration). Rows come from each trial's
+``Result.metrics_dataframe`` (Tune's own record of every reported result), put
+back into the shape of ``algo.train()``'s result and read by
+:func:`rsp_rllib.train.flatten_result`, so a sweep's columns are those of
+``rsp-rllib train``'s ``progress.parquet``. Greedy evaluation metrics (``eval_*``)
+are filled in the rows where the policy was evaluated.
+
+Layout: ``<results>/sweep=<name>/data.parquet`` (Hive partitioning), every file
+with the same fixed :data:`SCHEMA`, so that ``pandas.read_parquet(<results>)``
+reads every sweep at once, with a ``sweep`` column from the partition.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable
+from typing import Any
+
+import pandas as pd
+import pyarrow as pa
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.registry import get_algorithm
+from rsp_rllib.sweeps.grids import SweepPlan
+from rsp_rllib.sweeps.storage import join, write_parquet
+from rsp_rllib.sweeps.tuner import STEPS_KEY, SWEEP_KEY
+from rsp_rllib.train import flatten_result
+
+#: Partition column (the sweep's name, e.g. "ablation-smoke").
+PARTITION = "sweep"
+#: The one file per partition.
+DATA_FILE = "data.parquet"
+
+_ID_FIELDS = [
+    ("sweep_kind", pa.string()),  # paper_grid | beta_sweep | ablation
+    ("experiment", pa.string()),  # Tune experiment (one per Algorithm class)
+    ("trial_id", pa.string()),
+    ("run", pa.string()),  # algo, or algo@beta=B
+    ("algo", pa.string()),
+    ("base", pa.string()),  # mappo | qmix
+    ("variant", pa.string()),  # shared+id, shared, no-sharing, rsp, ...
+    ("task", pa.string()),
+    ("beta", pa.float64()),  # the beta in force; null without RSP
+    ("seed", pa.int64()),
+    ("budget", pa.int64()),
+    ("trial_status", pa.string()),  # ok | error
+    ("trial_complete", pa.bool_()),  # reached the budget
+    ("iteration", pa.int64()),  # Tune's training_iteration (1-based)
+    ("env_steps", pa.float64()),
+    ("time_total_s", pa.float64()),
+]
+#: Every key ``flatten_result`` gives (besides per-agent gate means).
+_METRIC_FIELDS = [
+    "episode_return_mean",
+    "rllib_episode_return_mean",
+    "episode_len_mean",
+    "rsa_mean",
+    "rsa_step_mean",
+    "obs_similarity_mean",
+    "win_rate",
+    "num_episodes",
+    "eval_episode_return_mean",
+    "eval_rsa_mean",
+    "eval_win_rate",
+    "eval_num_episodes",
+    "policy_loss",
+    "vf_loss",
+    "entropy",
+    "vf_explained_var",
+    "loss",
+    "td_error_abs",
+    "q_taken_mean",
+    "target_mean",
+    "epsilon",
+    "rsp_pref_loss",
+    "rsp_gate_mean",
+    "rsp_pref_target_mean",
+    "rsp_tau",
+]
+#: Per-agent mean gate g_a, agent order of the env's ``possible_agents``.
+GATE_AGENTS = "rsp_gate_mean_agents"
+_GATE_AGENT_RE = re.compile(r"^rsp_gate_mean_agent_(\d+)$")
+
+#: The dataset's schema (every partition's file has exactly these columns).
+SCHEMA = pa.schema(
+    [pa.field(n, t) for n, t in _ID_FIELDS]
+    + [pa.field(n, pa.float64()) for n in _METRIC_FIELDS]
+    + [pa.field(GATE_AGENTS, pa.list_(pa.float64()))]
+)
+COLUMNS = SCHEMA.names
+
+#: Result groups that ``flatten_result`` reads, as flattened key prefixes.
+_GROUPS = ("evaluation/env_runners", "env_runners", f"learners/{C.SHARED_MODULE_ID}")
+
+
+def _regroup(flat: dict[str, Any]) -> dict[str, Any]:
+    """A "/"-flattened Tune row -> the nested groups of ``algo.train()``'s result.
+
+    Metric keys themselves contain "/" (``rsa/episode_mean``), so only the known
+    group prefixes are split off, longest first.
+    """
+    nested: dict[str, Any] = {STEPS_KEY: flat.get(STEPS_KEY)}
+    for group in _GROUPS:
+        prefix = group + "/"
+        sub = {k[len(prefix) :]: v for k, v in flat.items() if k.startswith(prefix)}
+        node = nested
+        *parents, leaf = group.split("/")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = sub
+    return nested
+
+
+def _num(v: Any) -> float | None:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def trial_rows(result: Any) -> list[dict[str, Any]]:
+    """The tidy rows of one trial (a ``ray.tune.Result``).
+
+    Rows repeated by a resume (iterations after the last checkpoint, reported
+    again after the restore) are kept once, the later report winning; rows after
+    the first one that reaches the budget (an iteration re-run on restoring a
+    finished trial) are dropped.
+    """
+    config = result.config
+    sweep = config[SWEEP_KEY]
+    df = result.metrics_dataframe
+    if df is None or df.empty:
+        return []
+    df = df.drop_duplicates("training_iteration", keep="last")
+    df = df.sort_values("training_iteration")
+    variant = get_algorithm(sweep["algo"])
+    budget = int(sweep["budget"])
+    rows = []
+    for rec in df.to_dict("records"):
+        metrics = flatten_result(_regroup(rec))
+        gates: dict[int, float | None] = {}
+        for key in list(metrics):
+            m = _GATE_AGENT_RE.match(key)
+            if m:
+                gates[int(m.group(1))] = metrics.pop(key)
+        unknown = set(metrics) - set(_METRIC_FIELDS) - {"env_steps"}
+        if unknown:
+            raise ValueError(
+                f"metrics {sorted(unknown)} are not in the sweep results schema; "
+                "add them to rsp_rllib.sweeps.results._METRIC_FIELDS"
+            )
+        row = {
+            "sweep_kind": sweep["sweep"],
+            "experiment": sweep["experiment"],
+            "trial_id": str(rec["trial_id"]),
+            "run": sweep["run"],
+            "algo": sweep["algo"],
+            "base": variant.base,
+            "variant": variant.variant,
+            "task": sweep["task"],
+            "beta": sweep["beta"],
+            "seed": int(config["seed"]),
+            "budget": budget,
+            "iteration": int(rec["training_iteration"]),
+            "time_total_s": _num(rec.get("time_total_s")),
+            **metrics,
+            GATE_AGENTS: [gates[i] for i in sorted(gates)] if gates else None,
+        }
+        rows.append(row)
+        if (row["env_steps"] or 0) >= budget:
+            break
+    complete = bool(rows) and (rows[-1]["env_steps"] or 0) >= budget
+    status = "error" if result.error is not None else "ok"
+    for row in rows:
+        row["trial_complete"] = complete
+        row["trial_status"] = status
+    return rows
+
+
+def collect(grids: Iterable[Any]) -> pd.DataFrame:
+    """Every trial's rows of the given ResultGrids, in :data:`SCHEMA`'s columns."""
+    rows = [row for grid in grids for result in grid for row in trial_rows(result)]
+    df = pd.DataFrame(rows, columns=COLUMNS)
+    return df.sort_values(["experiment", "run", "task", "seed", "iteration"])
+
+
+def partition_path(results: str, name: str) -> str:
+    """The file of sweep ``name`` in the dataset at ``results``."""
+    return join(results, f"{PARTITION}={name}", DATA_FILE)
+
+
+def write_results(df: pd.DataFrame, results: str, name: str) -> str:
+    """Writes (replaces) sweep ``name``'s partition atomically; returns its path."""
+    missing = set(COLUMNS) - set(df.columns)
+    if missing:
+        raise ValueError(f"results frame lacks columns {sorted(missing)}")
+    path = partition_path(results, name)
+    write_parquet(df[COLUMNS].reset_index(drop=True), path, schema=SCHEMA)
+    return path
+
+
+def write_sweep_results(plan: SweepPlan, grids: list[Any], results: str) -> str:
+    """Collects ``grids`` and writes them as ``plan.name``'s partition."""
+    return write_results(collect(grids), results, plan.name)
+
+
+def read_results(path: str) -> pd.DataFrame:
+    """The dataset at ``path`` (all sweeps) or one partition (``.../sweep=X``).
+
+    One ``pandas.read_parquet`` call; ``sweep`` comes back as a plain string
+    column.
+    """
+    df = pd.read_parquet(path)
+    if PARTITION not in df.columns:
+        name = str(path).rstrip("/").rsplit("/", 1)[-1]
+        if not name.startswith(f"{PARTITION}="):
+            raise ValueError(
+                f"{path} is neither a sweep results dataset nor one of its "
+                f"'{PARTITION}=NAME' partitions"
+            )
+        df[PARTITION] = name.split("=", 1)[1]
+    df[PARTITION] = df[PARTITION].astype(str)
+    return df

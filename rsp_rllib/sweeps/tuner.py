@@ -1,0 +1,319 @@
+"""Sweep plan -> Ray Tune experiments (one per Algorithm class) -> ResultGrids.
+
+Each trial is the project's own config for one (algorithm, beta, task, seed),
+built by :func:`rsp_rllib.train.build_config` exactly as ``rsp-rllib train``
+builds it, and run by Tune with the Algorithm class (``MAPPO``, ``QMIX``) as the
+trainable. The runs of a sweep differ in several config fields at once (sharing
+mode, RSP options, the task's wrapper config), so the param space is Tune's own
+grid over ``rsp_sweep/run`` x ``rsp_sweep/task`` x ``seed``, and every field that
+differs between runs is a ``tune.sample_from`` that reads the value for the
+trial's (run, task) from the prebuilt configs (Tune's conditional search space).
+The resolved ``rsp_sweep`` dict stays in each trial's config and names the trial
+in the results.
+
+Tune packs trials by the resources each Algorithm asks for
+(``Algorithm.default_resource_request``: 1 CPU for a trial with 0 env runners and a
+local learner, + 1 CPU per env runner, + ``gpus_per_learner`` GPUs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from collections.abc import Callable
+from typing import Any
+
+from rsp_rllib.sweeps.grids import Run, SweepPlan
+from rsp_rllib.sweeps.storage import join, read_text, write_text
+from rsp_rllib.train import build_config, eval_metrics, flatten_result
+
+#: Key of the sweep's trial description inside each trial's config.
+SWEEP_KEY = "rsp_sweep"
+#: Tune's stop criterion (and the budget's unit).
+STEPS_KEY = "num_env_steps_sampled_lifetime"
+
+#: Result key of the compact metrics that Tune's table shows.
+PROGRESS_KEY = "rsp_progress"
+#: Compact name -> ``flatten_result`` column.
+_PROGRESS = {
+    "return": "episode_return_mean",
+    "win": "win_rate",
+    "rsa": "rsa_mean",
+    "test_return": "eval_episode_return_mean",
+    "test_win": "eval_win_rate",
+    "test_rsa": "eval_rsa_mean",
+}
+#: Tune's compact table: (result key, column header).
+METRIC_COLUMNS = {
+    "training_iteration": "iter",
+    STEPS_KEY: "steps",
+    f"{PROGRESS_KEY}/return": "return",
+    f"{PROGRESS_KEY}/win": "win",
+    f"{PROGRESS_KEY}/rsa": "RSA",
+    f"{PROGRESS_KEY}/test_return": "test return",
+    f"{PROGRESS_KEY}/test_win": "test win",
+    f"{PROGRESS_KEY}/test_rsa": "test RSA",
+    "time_total_s": "time (s)",
+}
+PARAMETER_COLUMNS = {
+    f"{SWEEP_KEY}/run": "run",
+    f"{SWEEP_KEY}/task": "task",
+    "seed": "seed",
+}
+
+
+class TrialResultHook:
+    """``on_train_result`` callable of every trial.
+
+    1. Greedy evaluation when the budget is reached: evaluation otherwise runs
+       every ``evaluation_interval`` iterations; this makes the trial's last row
+       (the one Tune stops on) always carry test metrics, like
+       ``run_training``'s final evaluation.
+    2. A compact copy of the headline metrics under ``result[PROGRESS_KEY]``
+       for Tune's table (its column lookup splits keys at "/", which RLlib's
+       metric names such as ``team/episode_return_mean`` contain).
+
+    Args:
+        budget: Env steps of the trial (Tune's stop criterion).
+    """
+
+    def __init__(self, budget: int) -> None:
+        self.budget = int(budget)
+
+    def __call__(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:
+        steps = result.get(STEPS_KEY) or 0
+        if steps >= self.budget and eval_metrics(result)["eval_num_episodes"] is None:
+            result["evaluation"] = algorithm.evaluate()
+        row = flatten_result(result)
+        result[PROGRESS_KEY] = {
+            short: row[key]
+            for short, key in _PROGRESS.items()
+            if row.get(key) is not None
+        }
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, TrialResultHook) and other.budget == self.budget
+
+    def __hash__(self) -> int:
+        return hash((TrialResultHook, self.budget))
+
+
+class _Pick:
+    """``tune.sample_from`` function: one config field's value for a (run, task)."""
+
+    def __init__(self, values: dict[str, Any]) -> None:
+        self.values = values
+
+    def __call__(self, config: dict[str, Any]) -> Any:
+        sweep = config[SWEEP_KEY]
+        return self.values[_point(sweep["run"], sweep["task"])]
+
+
+def _point(run: str, task: str) -> str:
+    return f"{run}|{task}"
+
+
+def trial_config(plan: SweepPlan, run: Run, task: str, seed: int = 0) -> Any:
+    """The AlgorithmConfig of one trial (``rsp-rllib train``'s, + final eval)."""
+    config = build_config(
+        algo=run.algo,
+        env=task,
+        seed=seed,
+        beta=run.beta,
+        env_config=plan.env_config,
+        num_env_runners=plan.num_env_runners,
+        num_envs_per_env_runner=plan.num_envs_per_env_runner,
+        eval_every_steps=plan.eval_every,
+    )
+    if plan.gpus_per_learner:
+        config.learners(num_gpus_per_learner=plan.gpus_per_learner)
+    return config.callbacks(on_train_result=TrialResultHook(plan.budget))
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """One Tune experiment of a sweep: the runs that share an Algorithm class."""
+
+    name: str
+    trainable: type
+    runs: tuple[Run, ...]
+
+
+def experiments(plan: SweepPlan) -> list[Experiment]:
+    """The sweep's Tune experiments (``<name>-<algorithm class>``), in run order."""
+    groups: dict[type, list[Run]] = {}
+    for run in plan.runs:
+        cls = trial_config(plan, run, plan.tasks[0]).algo_class
+        groups.setdefault(cls, []).append(run)
+    return [
+        Experiment(f"{plan.name}-{cls.__name__.lower()}", cls, tuple(runs))
+        for cls, runs in groups.items()
+    ]
+
+
+def _same(a: Any, b: Any) -> bool:
+    try:
+        return bool(a == b)
+    except Exception:  # noqa: BLE001 - objects without a usable ==: treat as differing
+        return False
+
+
+def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
+    """Tune param space of one experiment (see the module docstring)."""
+    from ray import tune
+
+    dicts: dict[str, dict[str, Any]] = {}
+    meta: dict[str, dict[str, Any]] = {}
+    for run in exp.runs:
+        for task in plan.tasks:
+            config = trial_config(plan, run, task)
+            dicts[_point(run.label, task)] = config.to_dict()
+            options = config.rsp_options
+            meta[_point(run.label, task)] = {
+                "algo": run.algo,
+                # The beta in force (the default, 0 for no-pref), None without RSP.
+                "beta": None if options is None else float(options.beta),
+            }
+    first = next(iter(dicts.values()))
+    keys = set().union(*(d.keys() for d in dicts.values()))
+    varying = sorted(
+        k
+        for k in keys
+        if any(k not in d or not _same(d[k], first.get(k)) for d in dicts.values())
+    )
+    space = {k: v for k, v in first.items() if k not in varying}
+    for k in varying:
+        space[k] = tune.sample_from(_Pick({p: d.get(k) for p, d in dicts.items()}))
+    space["seed"] = tune.grid_search(list(plan.seeds))
+    space[SWEEP_KEY] = {
+        "sweep": plan.sweep,
+        "name": plan.name,
+        "experiment": exp.name,
+        "budget": plan.budget,
+        "run": tune.grid_search([r.label for r in exp.runs]),
+        "task": tune.grid_search(list(plan.tasks)),
+        "algo": tune.sample_from(_Pick({p: m["algo"] for p, m in meta.items()})),
+        "beta": tune.sample_from(_Pick({p: m["beta"] for p, m in meta.items()})),
+    }
+    return space
+
+
+def trial_name(trial: Any) -> str:
+    """``<run>:<task>:s<seed>`` (Tune's trial name in tables and logs)."""
+    s = trial.config[SWEEP_KEY]
+    return f"{s['run']}:{s['task']}:s{trial.config['seed']}_{trial.trial_id}"
+
+
+def trial_dirname(trial: Any) -> str:
+    """A short, filesystem-safe trial directory name."""
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", trial_name(trial))
+
+
+def plan_path(storage: str, name: str) -> str:
+    """Where the plan of sweep ``name`` is saved (for ``--resume``)."""
+    return join(storage, f"{name}.plan.json")
+
+
+def run_sweep(
+    plan: SweepPlan,
+    *,
+    storage: str,
+    resume: bool = False,
+    max_concurrent: int | None = None,
+    max_failures: int = 0,
+    report_every_s: float = 30.0,
+    on_experiment_done: Callable[[SweepPlan, list[Any]], None] | None = None,
+) -> list[Any]:
+    """Runs (or resumes) every experiment of ``plan``; Ray must be initialized.
+
+    Args:
+        plan: The sweep.
+        storage: Tune's storage path: an absolute local path or a URI.
+        resume: Continue the experiments found under ``storage`` with
+            ``Tuner.restore(..., resume_errored=True)`` (unfinished and errored
+            trials resume from their last checkpoint; finished ones are kept);
+            start the ones not found. Without it, an existing experiment is an
+            error.
+        max_concurrent: Tune's ``max_concurrent_trials`` (None = as resources
+            allow).
+        max_failures: Retries of a failed trial (from its last checkpoint).
+        report_every_s: Seconds between Tune's progress tables.
+        on_experiment_done: Called with the plan and the ResultGrids so far after
+            each experiment (the results are written there).
+
+    Returns:
+        One ``ResultGrid`` per experiment.
+    """
+    from ray import tune
+
+    # Tune's own compact table (CLIReporter) instead of the verbose default.
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
+    exps = experiments(plan)
+    if not resume:
+        for exp in exps:
+            path = join(storage, exp.name)
+            if tune.Tuner.can_restore(path):
+                raise FileExistsError(
+                    f"experiment {exp.name!r} already exists at {path}: pass "
+                    "--resume to continue it, or choose another --name or --storage"
+                )
+        write_text(plan_path(storage, plan.name), plan.to_json())
+    grids = []
+    for exp in exps:
+        path = join(storage, exp.name)
+        if resume and tune.Tuner.can_restore(path):
+            print(f"[sweep] resuming {exp.name} from {path}", flush=True)
+            tuner = tune.Tuner.restore(
+                path, trainable=exp.trainable, resume_errored=True
+            )
+        else:
+            print(
+                f"[sweep] starting {exp.name}: {len(exp.runs)} runs x "
+                f"{len(plan.tasks)} tasks x {len(plan.seeds)} seeds at {path}",
+                flush=True,
+            )
+            tuner = tune.Tuner(
+                exp.trainable,
+                param_space=param_space(plan, exp),
+                tune_config=tune.TuneConfig(
+                    max_concurrent_trials=max_concurrent,
+                    trial_name_creator=trial_name,
+                    trial_dirname_creator=trial_dirname,
+                ),
+                run_config=tune.RunConfig(
+                    name=exp.name,
+                    storage_path=storage,
+                    stop={STEPS_KEY: plan.budget},
+                    checkpoint_config=tune.CheckpointConfig(
+                        checkpoint_frequency=plan.checkpoint_every,
+                        checkpoint_at_end=True,
+                        num_to_keep=2,
+                    ),
+                    failure_config=tune.FailureConfig(max_failures=max_failures),
+                    progress_reporter=tune.CLIReporter(
+                        metric_columns=METRIC_COLUMNS,
+                        parameter_columns=PARAMETER_COLUMNS,
+                        max_report_frequency=int(report_every_s),
+                        max_column_length=40,
+                    ),
+                    verbose=1,
+                ),
+            )
+        grids.append(tuner.fit())
+        if on_experiment_done is not None:
+            on_experiment_done(plan, grids)
+    return grids
+
+
+def load_plan(storage: str, name: str) -> SweepPlan:
+    """The plan saved by the first start of sweep ``name`` under ``storage``."""
+    path = plan_path(storage, name)
+    try:
+        text = read_text(path)
+    except FileNotFoundError:
+        raise FileNotFoundError(
+            f"no sweep {name!r} to resume under {storage} (no {path}); start it "
+            "without --resume first"
+        ) from None
+    return SweepPlan.from_json(text)

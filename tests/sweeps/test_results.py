@@ -1,0 +1,121 @@
+"""Tidy results: Tune rows -> project columns; the partitioned Parquet dataset."""
+
+import math
+
+import pandas as pd
+import pytest
+
+from rsp_rllib.sweeps.results import (
+    COLUMNS,
+    SCHEMA,
+    _regroup,
+    partition_path,
+    read_results,
+    write_results,
+)
+from rsp_rllib.train import flatten_result
+
+
+def test_tune_row_reads_like_the_train_result():
+    # A row as Tune's metrics_dataframe has it: nested keys joined with "/", and
+    # RLlib's own metric names contain "/" too. NaN where a key was not reported.
+    flat = {
+        "num_env_steps_sampled_lifetime": 4000,
+        "env_runners/team/episode_return_mean": 9.5,
+        "env_runners/rsa/episode_mean": 0.6,
+        "env_runners/team/win_rate": float("nan"),
+        "evaluation/env_runners/team/episode_return_mean": 22.0,
+        "evaluation/env_runners/num_episodes": 32,
+        "learners/shared/policy_loss": -0.1,
+        "learners/shared/rsp/gate_mean_agent_1": 0.4,
+        "learners/mixer/loss": 7.0,  # Another module's metrics are not read.
+        "config/lr": 5e-4,
+    }
+    row = flatten_result(_regroup(flat))
+    assert row["env_steps"] == 4000
+    assert row["episode_return_mean"] == 9.5 and row["rsa_mean"] == 0.6
+    assert row["win_rate"] is None  # NaN is "not reported".
+    assert row["eval_episode_return_mean"] == 22.0
+    assert row["eval_num_episodes"] == 32
+    assert row["policy_loss"] == -0.1 and "loss" not in row
+    assert row["rsp_gate_mean_agent_1"] == 0.4
+
+
+def _frame(n, **fixed):
+    rows = []
+    for i in range(n):
+        row = dict.fromkeys(COLUMNS)
+        row.update(
+            sweep_kind="ablation",
+            experiment="x-mappo",
+            trial_id=f"t{i % 2}",
+            run="mappo",
+            algo="mappo",
+            base="mappo",
+            variant="shared+id",
+            task="builtin/same_action",
+            seed=i % 2,
+            budget=4000,
+            trial_status="ok",
+            trial_complete=True,
+            iteration=i // 2 + 1,
+            env_steps=2000.0 * (i // 2 + 1),
+            episode_return_mean=float(i),
+        )
+        row.update(fixed)
+        rows.append(row)
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def test_partitions_read_back_in_one_call(tmp_path):
+    root = tmp_path / "rsp_results"
+    a = _frame(4)
+    b = _frame(2, rsp_gate_mean=0.5, rsp_gate_mean_agents=[0.4, 0.6], beta=0.01)
+    write_results(a, str(root), "one")
+    path = write_results(b, str(root), "two")
+    assert path == partition_path(str(root), "two")
+    assert path.endswith("sweep=two/data.parquet")
+    # Only the data files: the temp files of the atomic writes are gone.
+    assert sorted(p.name for p in root.rglob("*") if p.is_file()) == [
+        "data.parquet",
+        "data.parquet",
+    ]
+    df = read_results(str(root))
+    assert len(df) == 6
+    assert sorted(df["sweep"].unique()) == ["one", "two"]
+    # Columns that only the second sweep filled survive (one schema for all).
+    two = df[df["sweep"] == "two"]
+    assert two["rsp_gate_mean"].eq(0.5).all()
+    assert list(two["rsp_gate_mean_agents"].iloc[0]) == [0.4, 0.6]
+    assert df[df["sweep"] == "one"]["rsp_gate_mean"].isna().all()
+    assert set(COLUMNS) | {"sweep"} == set(df.columns)
+    # One partition alone gets its sweep name from the folder.
+    one = read_results(str(root / "sweep=one"))
+    assert (one["sweep"] == "one").all() and len(one) == 4
+
+
+def test_rewriting_a_partition_replaces_it(tmp_path):
+    write_results(_frame(4), str(tmp_path), "s")
+    write_results(_frame(2), str(tmp_path), "s")
+    assert len(read_results(str(tmp_path))) == 2
+
+
+def test_schema_is_fixed():
+    assert SCHEMA.field("seed").type == "int64"
+    assert SCHEMA.field("beta").type == "double"
+    assert SCHEMA.field("trial_complete").type == "bool"
+
+
+def test_bad_frames_and_paths_are_named(tmp_path):
+    with pytest.raises(ValueError, match="lacks columns"):
+        write_results(pd.DataFrame({"seed": [0]}), str(tmp_path), "s")
+    pd.DataFrame({"x": [1]}).to_parquet(tmp_path / "other.parquet")
+    with pytest.raises(ValueError, match="neither a sweep results dataset"):
+        read_results(str(tmp_path / "other.parquet"))
+
+
+def test_nan_is_missing_not_zero(tmp_path):
+    df = _frame(2)
+    write_results(df, str(tmp_path), "s")
+    back = read_results(str(tmp_path))
+    assert math.isnan(back["eval_win_rate"].iloc[0])
