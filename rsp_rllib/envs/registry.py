@@ -20,7 +20,7 @@ from typing import Any
 
 from pettingzoo import ParallelEnv
 
-from rsp_rllib.envs import football, mpe
+from rsp_rllib.envs import football, mpe, smax
 from rsp_rllib.envs.builtin import DistinctRolesEnv, SameActionEnv
 
 __all__ = [
@@ -370,5 +370,38 @@ for _scenario, _n_agents in football.GRF_SCENARIOS.items():
             ideal_return=1.0,
             ideal_rsa=None,
             extra=football.FOOTBALL_EXTRA,
+        )
+    )
+
+# SMAX battles from jaxmarl (the `smax` extra; jaxmarl is imported when a task is
+# built, and its absence raises SMAXMissingError naming the extra).
+_SMAX_DESCRIPTIONS = {
+    "3m": "SMAX (jaxmarl) 3 marines vs 3 marines, heuristic enemy; win = enemy dead.",
+    "2s3z": (
+        "SMAX (jaxmarl) 2 stalkers + 3 zealots vs the same, heuristic enemy; win = "
+        "enemy dead."
+    ),
+    "smacv2_5_units": (
+        "SMAX (jaxmarl) SMACv2-style 5 vs 5, random unit types and start positions, "
+        "heuristic enemy; win = enemy dead."
+    ),
+    "smacv2_10_units": (
+        "SMAX (jaxmarl) SMACv2-style 10 vs 10, random unit types and start "
+        "positions, heuristic enemy; win = enemy dead."
+    ),
+}
+for _scenario, _n_agents in smax.SMAX_SCENARIOS.items():
+    register_task(
+        TaskSpec(
+            name=f"smax/{_scenario}",
+            description=_SMAX_DESCRIPTIONS[_scenario],
+            factory=smax.smax_factory(_scenario),
+            n_agents=_n_agents,
+            has_state=True,
+            has_action_mask=True,
+            has_win=True,
+            ideal_return=None,
+            ideal_rsa=None,
+            extra=smax.SMAX_EXTRA,
         )
     )
