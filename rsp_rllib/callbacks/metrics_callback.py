@@ -20,14 +20,30 @@ from rsp_rllib.metrics import observation_similarity, rsa
 logger = logging.getLogger(__name__)
 
 
+def _alive(infos: list[Any]) -> np.ndarray:
+    """bool ``[T]``: each info's ``INFO_ALIVE_KEY`` (True where a task sets none)."""
+    return np.fromiter(
+        (
+            bool(i.get(C.INFO_ALIVE_KEY, True)) if isinstance(i, dict) else True
+            for i in infos
+        ),
+        dtype=bool,
+        count=len(infos),
+    )
+
+
 def _agent_arrays(
     chunks: list[Any],
-) -> tuple[list[Any], np.ndarray, np.ndarray, np.ndarray] | None:
-    """Actions ``[T, n]``, obs ``[T, n, L]``, team reward ``[T]`` over the chunks."""
+) -> tuple[list[Any], np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """Actions ``[T, n]``, obs ``[T, n, L]``, team reward ``[T]`` and alive ``[T, n]``.
+
+    ``alive[t, i]`` is agent i's ``INFO_ALIVE_KEY`` in the info that came with its
+    observation at t (the one it acted on); True for tasks that do not report it.
+    """
     agents = sorted(chunks[-1].agent_episodes, key=str)
-    acts, obs, rews = [], [], []
+    acts, obs, rews, alive = [], [], [], []
     for aid in agents:
-        a_parts, o_parts, r_parts = [], [], []
+        a_parts, o_parts, r_parts, l_parts = [], [], [], []
         for ch in chunks:
             sa = ch.agent_episodes.get(aid)
             if sa is None or len(sa) == 0:
@@ -43,31 +59,49 @@ def _agent_arrays(
             r_parts.append(
                 np.asarray(sa.get_rewards(slice(0, n)), np.float64).reshape(n)
             )
+            l_parts.append(_alive(sa.get_infos(slice(0, n))))
         if not a_parts:
             return None
         acts.append(np.concatenate(a_parts))
         obs.append(np.concatenate(o_parts))
         rews.append(np.concatenate(r_parts))
+        alive.append(np.concatenate(l_parts))
     if len({a.shape[0] for a in acts}) != 1:
         return None
-    return agents, np.stack(acts, 1), np.stack(obs, 1), np.stack(rews, 1).mean(1)
+    return (
+        agents,
+        np.stack(acts, 1),
+        np.stack(obs, 1),
+        np.stack(rews, 1).mean(1),
+        np.stack(alive, 1),
+    )
 
 
 def episode_metrics(chunks: list[Any]) -> dict[str, float] | None:
     """The paper's per-episode metrics from a finished episode's chunks.
 
     Returns None when agents did not act at every timestep (RSA and os are then
-    undefined by this project's definition).
+    undefined by this project's definition). Agents whose info says they are dead
+    (``INFO_ALIVE_KEY`` False: SMAC-style no-op only) are left out of RSA and os at
+    that timestep, as in SMAC; timesteps with no live agent are skipped.
     """
     arrays = _agent_arrays(chunks)
     if arrays is None:
         return None
-    _, actions, obs, team_reward = arrays
-    rsa_t = rsa(actions.astype(np.int64))
-    os_t = observation_similarity(obs)
+    _, actions, obs, team_reward, alive = arrays
+    if alive.all():
+        rsa_t = rsa(actions.astype(np.int64))
+        os_t = observation_similarity(obs)
+    else:
+        some = alive.any(1)
+        rsa_t = rsa(actions[some].astype(np.int64), alive[some])
+        os_t = observation_similarity(obs[some], alive[some])
+    if rsa_t.size == 0:
+        return None
     return {
         "rsa_mean": float(rsa_t.mean()),
         "rsa_sum": float(rsa_t.sum()),
+        "rsa_steps": float(rsa_t.size),
         "os_mean": float(os_t.mean()),
         "team_return": float(team_reward.sum()),
         "length": float(actions.shape[0]),
@@ -107,7 +141,7 @@ class RSPMetricsCallback(RLlibCallback):
             log(C.TEAM_RETURN_MEAN, m["team_return"], reduce="mean")
             log(C.EPISODE_LEN_MEAN, m["length"], reduce="mean")
             log("rsa/_sum", m["rsa_sum"], reduce="sum")
-            log("rsa/_steps", m["length"], reduce="sum")
+            log("rsa/_steps", m["rsa_steps"], reduce="sum")
         won = _won(episode)
         if won is not None:
             metrics_logger.log_value(C.WIN_RATE, float(won), reduce="mean")
