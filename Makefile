@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 TORCH ?= torch==2.13.0
 BENCH_OUT ?= results/bench
 
-.PHONY: install test test-slow lint format demo bench clean
+.PHONY: install test test-slow lint format demo bench clean football
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -18,6 +18,16 @@ $(STAMP): setup.cfg pyproject.toml
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# Google Research Football (the `football` extra): installs the Debian build
+# packages (FOOTBALL_APT=0 skips that step; needs root), builds the gfootball wheel
+# once into FOOTBALL_WHEEL_CACHE (outside the repo, so fresh clones reuse it) and
+# installs '.[football]' from it. Times of each step: README, Extras.
+FOOTBALL_APT ?= 1
+FOOTBALL_WHEEL_CACHE ?= $(HOME)/.cache/rsp_rllib/wheels
+football: $(STAMP)
+	VENV=$(VENV) FOOTBALL_WHEEL_CACHE=$(FOOTBALL_WHEEL_CACHE) \
+		scripts/football_wheel.sh $(if $(filter 1,$(FOOTBALL_APT)),--apt,)
 
 test: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/pytest -q
