@@ -1,4 +1,4 @@
-"""``rsp-rllib``: train | list-tasks | list-algos."""
+"""``rsp-rllib``: train | sweep | report | list-tasks | list-algos."""
 
 from __future__ import annotations
 
@@ -94,6 +94,35 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--quiet", action="store_true", help="no per-iteration lines")
 
+    from rsp_rllib.sweeps.cli import add_sweep_arguments
+    from rsp_rllib.sweeps.grids import SWEEPS
+
+    sw = sub.add_parser(
+        "sweep",
+        help="a Ray Tune sweep: " + ", ".join(SWEEPS),
+        description="Runs a sweep with Ray Tune; results go to a Parquet dataset.",
+    )
+    sw.add_argument(
+        "sweep",
+        choices=sorted(SWEEPS),
+        help="; ".join(f"{k}: {v.description}" for k, v in SWEEPS.items()),
+    )
+    add_sweep_arguments(sw)
+
+    rp = sub.add_parser(
+        "report", help="figures and tables from a sweep results dataset"
+    )
+    rp.add_argument(
+        "results",
+        help="results dataset (a sweep prints it: STORAGE/rsp_results) or one "
+        "of its sweep=NAME partitions",
+    )
+    rp.add_argument(
+        "--out",
+        default=None,
+        help="output folder (default: 'report' next to the results folder)",
+    )
+
     sub.add_parser("list-tasks", help="registered tasks")
     sub.add_parser("list-algos", help="algorithm names and what they are")
     return p
@@ -131,6 +160,15 @@ def main(argv: list[str] | None = None) -> int:
         for name, v in ALGORITHMS.items():
             print(f"{name.ljust(width)}  {v.description}")
         return 0
+
+    if args.command == "sweep":
+        from rsp_rllib.sweeps.cli import run_from_args
+
+        return run_from_args(args.sweep, args)
+    if args.command == "report":
+        from rsp_rllib.report.sweep_report import main_report
+
+        return main_report(args.results, args.out)
 
     from rsp_rllib.algorithms.registry import get_algorithm
     from rsp_rllib.envs import resolve_env

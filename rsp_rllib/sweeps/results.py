@@ -39,11 +39,12 @@ _ID_FIELDS = [
     ("experiment", pa.string()),  # Tune experiment (one per Algorithm class)
     ("trial_id", pa.string()),
     ("run", pa.string()),  # algo, or algo@beta=B
+    ("run_index", pa.int64()),  # the run's position in the sweep (plot order)
     ("algo", pa.string()),
     ("base", pa.string()),  # mappo | qmix
     ("variant", pa.string()),  # shared+id, shared, no-sharing, rsp, ...
     ("task", pa.string()),
-    ("beta", pa.float64()),  # the beta in force; null without RSP
+    ("beta", pa.float64()),  # the beta in force; null without a preference loss
     ("seed", pa.int64()),
     ("budget", pa.int64()),
     ("trial_status", pa.string()),  # ok | error
@@ -158,6 +159,7 @@ def trial_rows(result: Any) -> list[dict[str, Any]]:
             "experiment": sweep["experiment"],
             "trial_id": str(rec["trial_id"]),
             "run": sweep["run"],
+            "run_index": int(sweep["run_index"]),
             "algo": sweep["algo"],
             "base": variant.base,
             "variant": variant.variant,
@@ -185,7 +187,7 @@ def collect(grids: Iterable[Any]) -> pd.DataFrame:
     """Every trial's rows of the given ResultGrids, in :data:`SCHEMA`'s columns."""
     rows = [row for grid in grids for result in grid for row in trial_rows(result)]
     df = pd.DataFrame(rows, columns=COLUMNS)
-    return df.sort_values(["experiment", "run", "task", "seed", "iteration"])
+    return df.sort_values(["run_index", "task", "seed", "iteration"])
 
 
 def partition_path(results: str, name: str) -> str:

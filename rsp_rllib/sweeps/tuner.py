@@ -172,8 +172,14 @@ def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
             options = config.rsp_options
             meta[_point(run.label, task)] = {
                 "algo": run.algo,
-                # The beta in force (the default, 0 for no-pref), None without RSP.
-                "beta": None if options is None else float(options.beta),
+                "run_index": plan.runs.index(run),
+                # The beta in force (the default, 0 for no-pref); None where no
+                # preference loss exists (no RSP, or no weight network).
+                "beta": (
+                    float(options.beta)
+                    if options is not None and options.gate == "learned"
+                    else None
+                ),
             }
     first = next(iter(dicts.values()))
     keys = set().union(*(d.keys() for d in dicts.values()))
@@ -193,8 +199,10 @@ def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
         "budget": plan.budget,
         "run": tune.grid_search([r.label for r in exp.runs]),
         "task": tune.grid_search(list(plan.tasks)),
-        "algo": tune.sample_from(_Pick({p: m["algo"] for p, m in meta.items()})),
-        "beta": tune.sample_from(_Pick({p: m["beta"] for p, m in meta.items()})),
+        **{
+            key: tune.sample_from(_Pick({p: m[key] for p, m in meta.items()}))
+            for key in ("algo", "run_index", "beta")
+        },
     }
     return space
 

@@ -50,6 +50,7 @@ def _frame(n, **fixed):
             experiment="x-mappo",
             trial_id=f"t{i % 2}",
             run="mappo",
+            run_index=0,
             algo="mappo",
             base="mappo",
             variant="shared+id",

@@ -32,7 +32,13 @@ def test_resolved_trials_are_the_trial_configs():
     plan = plan_sweep(
         "ablation",
         smoke=True,
-        algos=["mappo", "mappo-rsp", "mappo-rsp-nopref", "mappo-noshare"],
+        algos=[
+            "mappo",
+            "mappo-rsp",
+            "mappo-rsp-nopref",
+            "mappo-rsp-nogate",
+            "mappo-noshare",
+        ],
         tasks=["builtin/same_action", "builtin/distinct_roles"],
         betas=[0.3],
     )
@@ -53,18 +59,18 @@ def test_resolved_trials_are_the_trial_configs():
         assert got.seed == want.seed
         assert got.evaluation_interval == want.evaluation_interval == 1
         assert sweep["algo"] == run.algo
-        # The beta in force: given, 0 for no-pref, none without RSP.
-        assert (
-            sweep["beta"]
-            == {
-                "mappo": None,
-                "mappo-rsp": 0.3,
-                "mappo-rsp-nopref": 0.0,
-                "mappo-noshare": None,
-            }[run.algo]
-        )
+        assert sweep["run_index"] == plan.runs.index(run)
+        # The beta in force: given, 0 for no-pref, none without a preference loss.
+        want_beta = {
+            "mappo": None,
+            "mappo-rsp": 0.3,
+            "mappo-rsp-nopref": 0.0,
+            "mappo-rsp-nogate": None,
+            "mappo-noshare": None,
+        }
+        assert sweep["beta"] == want_beta[run.algo]
         seen.add((sweep["run"], sweep["task"], spec["seed"]))
-    assert len(seen) == plan.num_trials == 4 * 2 * 2
+    assert len(seen) == plan.num_trials == 5 * 2 * 2
 
 
 def test_trial_hook_is_one_setting_per_budget():

@@ -1,0 +1,143 @@
+"""Report from a sweep results dataset: tables (best in bold), figures, report.md."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rsp_rllib.report.sweep_report import (
+    final_table,
+    judged_metric,
+    main_report,
+    write_report,
+)
+from rsp_rllib.sweeps.results import COLUMNS, write_results
+
+VARIANTS = {"mappo": "shared+id", "mappo-rsp": "rsp", "mappo-noid": "shared"}
+
+
+def _sweep(kind="ablation", runs=("mappo", "mappo-rsp"), betas=None, win=False):
+    """Rows in the dataset's schema: 2 tasks x runs x 3 seeds x 4 iterations.
+
+    The final test return of run r, seed s is 10 * (index of r) + s, so the means
+    and stds of the table are known.
+    """
+    rows = []
+    for t, task in enumerate(["builtin/same_action", "builtin/distinct_roles"]):
+        for r, run in enumerate(runs):
+            algo = run.split("@")[0]
+            for seed in range(3):
+                for it in range(1, 5):
+                    row = dict.fromkeys(COLUMNS)
+                    final = 10.0 * r + seed + (t if win else 0)
+                    row.update(
+                        sweep_kind=kind,
+                        experiment="s-mappo",
+                        trial_id=f"{task}{run}{seed}",
+                        run=run,
+                        run_index=r,
+                        algo=algo,
+                        base="mappo",
+                        variant=VARIANTS[algo],
+                        task=task,
+                        beta=None if betas is None else betas[r],
+                        seed=seed,
+                        budget=8000,
+                        trial_status="ok",
+                        trial_complete=True,
+                        iteration=it,
+                        env_steps=2000.0 * it,
+                        episode_return_mean=final * it / 4,
+                        rsa_mean=0.5 + 0.1 * r,
+                        eval_episode_return_mean=final * it / 4
+                        if it % 2 == 0
+                        else None,
+                        eval_win_rate=(final / 30 if it % 2 == 0 else None)
+                        if win and t == 1
+                        else None,
+                    )
+                    rows.append(row)
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def test_metric_is_win_rate_where_the_task_reports_wins():
+    df = _sweep(win=True)
+    assert judged_metric(df[df["task"] == "builtin/distinct_roles"]) == "eval_win_rate"
+    assert (
+        judged_metric(df[df["task"] == "builtin/same_action"])
+        == "eval_episode_return_mean"
+    )
+
+
+def test_final_table_mean_std_and_bold_best():
+    df = _sweep(runs=("mappo", "mappo-rsp", "mappo-noid"))
+    df["sweep"] = "s"
+    table, metrics = final_table(df)
+    col = "builtin/same_action (test return)"
+    assert metrics["builtin/same_action"] == "eval_episode_return_mean"
+    # Seeds 0, 1, 2 -> mean r*10 + 1, sample std 1.
+    assert table.loc["mappo", col] == "1.000 +- 1.000 (3)"
+    assert table.loc["mappo-rsp", col] == "11.000 +- 1.000 (3)"
+    assert table.loc["mappo-noid", col] == "**21.000 +- 1.000 (3)**"
+    assert sum("**" in v for v in table[col]) == 1
+
+
+def test_incomplete_trials_do_not_count():
+    df = _sweep()
+    df.loc[(df["run"] == "mappo-rsp") & (df["seed"] == 2), "trial_complete"] = False
+    table, _ = final_table(df)
+    cell = table.loc["mappo-rsp", "builtin/same_action (test return)"]
+    assert cell == "**10.500 +- 0.707 (2)**"  # Seeds 0 and 1 only.
+
+
+def test_report_files(tmp_path):
+    ablation = _sweep()
+    betas = _sweep(
+        kind="beta_sweep",
+        runs=("mappo-rsp@beta=0", "mappo-rsp@beta=0.01", "mappo-rsp@beta=0.1"),
+        betas=[0.0, 0.01, 0.1],
+    )
+    betas["variant"] = "rsp"
+    results = tmp_path / "rsp_results"
+    write_results(ablation, str(results), "abl")
+    write_results(betas, str(results), "beta")
+    assert main_report(str(results)) == 0
+    out = tmp_path / "report"
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "abl_curves.png",
+        "abl_final.md",
+        "beta_beta.png",
+        "beta_curves.png",
+        "beta_final.md",
+        "report.md",
+    ]
+    for png in out.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert png.stat().st_size > 10_000  # Not an empty canvas.
+    md = (out / "report.md").read_text()
+    assert "## abl (ablation)" in md and "## beta (beta_sweep)" in md
+    assert "![abl curves](abl_curves.png)" in md
+    abl = (out / "abl_final.md").read_text()
+    assert abl in md and "**11.000 +- 1.000 (3)**" in abl and "21.000" not in abl
+
+
+def test_report_refuses_bad_input(tmp_path, capsys):
+    assert main_report(str(tmp_path / "missing")) == 2
+    assert "no results at" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="no rows"):
+        write_report(_sweep().iloc[0:0].assign(sweep=[]), tmp_path / "r")
+
+
+def test_report_figure_values_are_the_seed_mean():
+    # The curve drawn is the mean over seeds at each iteration.
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from rsp_rllib.report.sweep_report import _seed_stats
+
+    df = _sweep()
+    g = df[(df["run"] == "mappo-rsp") & (df["task"] == "builtin/same_action")]
+    st = _seed_stats(g, "eval_episode_return_mean")
+    assert list(st.index) == [2, 4]
+    np.testing.assert_allclose(st["mean"], [11 / 2, 11])
+    np.testing.assert_allclose(st["steps"], [4000, 8000])
