@@ -1,0 +1,90 @@
+"""`rsp-rllib sweep` then `rsp-rllib report`, end to end on a tiny real sweep."""
+
+import pandas as pd
+
+from rsp_rllib.cli import main
+from rsp_rllib.sweeps.results import read_results
+
+
+def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):
+    storage = tmp_path / "storage"
+    argv = [
+        "sweep",
+        "ablation",
+        "--smoke",
+        "--name",
+        "e2e",
+        "--algos",
+        "mappo",
+        "mappo-rsp",
+        "--seeds",
+        "1",
+        "--budget",
+        "6000",
+        "--eval-every",
+        "4000",  # Every 2nd iteration; the 3rd (last) is evaluated by the hook.
+        "--storage",
+        str(storage),
+        "--report-every",
+        "5",
+    ]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "[sweep] e2e: 2/2 trials complete, 6 rows" in out
+    assert "test return" in out  # Tune's own compact table.
+    results = storage / "rsp_results"
+    assert (results / "sweep=e2e" / "data.parquet").is_file()
+    df = read_results(str(results))
+    assert len(df) == 6 and df["trial_id"].nunique() == 2
+    assert set(df["sweep"]) == {"e2e"} and set(df["sweep_kind"]) == {"ablation"}
+    for run, g in df.groupby("run"):
+        g = g.sort_values("iteration")
+        assert list(g["iteration"]) == [1, 2, 3]
+        assert list(g["env_steps"]) == [2000.0, 4000.0, 6000.0]
+        # Greedy evaluation in the rows where it ran, and always in the last one.
+        assert g["eval_episode_return_mean"].isna().tolist() == [True, False, False]
+        assert (g["eval_num_episodes"].dropna() == 32).all()
+        assert g["task"].eq("builtin/distinct_roles").all() and g["seed"].eq(0).all()
+        assert (
+            g["episode_return_mean"].notna().all()
+            and g["rsa_mean"].between(1 / 3, 1).all()
+        )
+        assert g["trial_complete"].all() and g["trial_status"].eq("ok").all()
+        if run == "mappo-rsp":
+            assert g["beta"].eq(0.01).all() and g["variant"].eq("rsp").all()
+            assert g["rsp_gate_mean"].between(0, 1).all()
+            assert all(len(a) == 3 for a in g["rsp_gate_mean_agents"])
+        else:
+            assert g["beta"].isna().all() and g["rsp_gate_mean"].isna().all()
+            assert g["policy_loss"].notna().all()
+
+    # Starting it again is refused; --resume of a finished sweep re-runs nothing.
+    assert main(argv) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert main([*argv, "--resume"]) == 0
+    again = read_results(str(results))
+    pd.testing.assert_frame_equal(
+        again.sort_values(["trial_id", "iteration"]).reset_index(drop=True),
+        df.sort_values(["trial_id", "iteration"]).reset_index(drop=True),
+    )
+    # --resume with other options names the difference.
+    assert main([*argv[:-2], "--budget", "8000", "--resume"]) == 2
+    assert "budget: saved 6000, given 8000" in capsys.readouterr().err
+
+    assert main(["report", str(results)]) == 0
+    report = storage / "report"
+    assert {p.name for p in report.iterdir()} == {
+        "e2e_curves.png",
+        "e2e_final.md",
+        "report.md",
+    }
+    table = (report / "e2e_final.md").read_text()
+    assert "mappo-rsp" in table and "(1)" in table
+
+
+def test_sweep_bad_input_fails_before_ray(capsys, tmp_path):
+    storage = str(tmp_path)
+    assert main(["sweep", "ablation", "--algos", "nope", "--storage", storage]) == 2
+    assert "unknown algorithm 'nope'" in capsys.readouterr().err
+    assert main(["sweep", "ablation", "--smoke", "--resume", "--storage", storage]) == 2
+    assert "no sweep 'ablation-smoke' to resume" in capsys.readouterr().err
