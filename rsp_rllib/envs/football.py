@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -140,18 +141,21 @@ def _create_raw_env(
         ``MultiDiscrete([19] * n_agents)``, per-agent rewards ``[n_agents]``.
     """
     football_env = import_gfootball(f"grf/{scenario}")
-    return football_env.create_environment(
-        env_name=scenario,
-        representation=REPRESENTATION,
-        rewards="scoring,checkpoints" if checkpoint_reward else "scoring",
-        number_of_left_players_agent_controls=n_agents,
-        logdir=logdir,
-        write_goal_dumps=False,
-        write_full_episode_dumps=False,
-        write_video=False,
-        render=False,
-        dump_frequency=0,
-    )
+    with warnings.catch_warnings():
+        # gym 0.25's notices about its old step API, which gfootball uses.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return football_env.create_environment(
+            env_name=scenario,
+            representation=REPRESENTATION,
+            rewards="scoring,checkpoints" if checkpoint_reward else "scoring",
+            number_of_left_players_agent_controls=n_agents,
+            logdir=logdir,
+            write_goal_dumps=False,
+            write_full_episode_dumps=False,
+            write_video=False,
+            render=False,
+            dump_frequency=0,
+        )
 
 
 class GRFParallelEnv(ParallelEnv):

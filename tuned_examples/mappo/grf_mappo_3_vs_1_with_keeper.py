@@ -1,0 +1,29 @@
+"""MAPPO on grf/academy_3_vs_1_with_keeper (Google Research Football).
+
+Needs the `football` extra: `make football` (see the README, Extras).
+
+How to run:
+    .venv/bin/python tuned_examples/mappo/grf_mappo_3_vs_1_with_keeper.py \
+        [--steps N] [--seed S]
+    (add --as-test to fail unless the expected greedy win rate is reached)
+    The same run with progress.parquet / summary.json output:
+    .venv/bin/rsp-rllib train --algo mappo --env grf/academy_3_vs_1_with_keeper \
+        --steps N --seed S --out OUT
+
+Results to expect (2-core CPU):
+    RESULTS
+"""
+
+from rsp_rllib import MAPPOConfig
+from rsp_rllib.tuned import run_tuned_example
+
+TASK = "grf/academy_3_vs_1_with_keeper"
+
+config = MAPPOConfig().task(TASK).sharing("shared", agent_id_onehot=True)
+
+# pymarl2's GRF budget (t_max 2.05M env steps); hours on this machine, see above.
+stop = {"num_env_steps_sampled_lifetime": 2_000_000}
+success = None
+
+if __name__ == "__main__":
+    run_tuned_example(config, stop, success=success)

@@ -1,0 +1,29 @@
+"""QMIX-RSP on grf/academy_3_vs_1_with_keeper (Google Research Football).
+
+Needs the `football` extra: `make football` (see the README, Extras).
+
+How to run:
+    .venv/bin/python tuned_examples/qmix/grf_qmix_rsp_3_vs_1_with_keeper.py \
+        [--steps N] [--seed S]
+    (add --as-test to fail unless the expected greedy win rate is reached)
+    The same run with progress.parquet / summary.json output:
+    .venv/bin/rsp-rllib train --algo qmix-rsp --env grf/academy_3_vs_1_with_keeper \
+        --steps N --seed S --out OUT
+
+Results to expect (2-core CPU):
+    RESULTS
+"""
+
+from rsp_rllib.algorithms.qmix import QMIXConfig
+from rsp_rllib.tuned import run_tuned_example
+
+TASK = "grf/academy_3_vs_1_with_keeper"
+
+config = QMIXConfig().task(TASK).rsp(beta=0.01)
+
+# pymarl2's GRF budget (t_max 2.05M env steps); hours on this machine, see above.
+stop = {"num_env_steps_sampled_lifetime": 2_000_000}
+success = None
+
+if __name__ == "__main__":
+    run_tuned_example(config, stop, success=success)
