@@ -12,6 +12,7 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms.divergence import check_finite_loss
 from rsp_rllib.algorithms.rsp_options import RSPOptions
 
 
@@ -35,6 +36,11 @@ def preference_loss(
     return n_agents * err[mask].sum() / mask.sum().clamp(min=1)
 
 
+#: Key of the learner connector pipeline's state inside ``Learner.get_state()``.
+#: RLlib 2.60's Learner does not checkpoint its learner connector; the
+#: ``PreferenceTargetConnector``'s running-median tau history lives there.
+LEARNER_CONNECTOR_STATE_KEY = "rsp_learner_connector"
+
 #: Optimizer names when the actor and the critic are optimized apart.
 ACTOR_OPTIMIZER, CRITIC_OPTIMIZER = "actor", "critic"
 
@@ -47,11 +53,43 @@ class RSPPPOTorchLearner(PPOTorchLearner):
     Modules without a gate (baselines, the gate-free ablation) train as plain PPO.
     RSP options come from ``config.learner_config_dict["rsp"]``.
 
+    Every minibatch loss is checked: a NaN / inf loss raises
+    ``rsp_rllib.algorithms.divergence.TrainingDivergedError`` before the optimizer
+    step (the trial stops with a message instead of training a NaN model).
+
+    Its state (checkpoints) includes the learner connector pipeline's state, so
+    the ``PreferenceTargetConnector``'s tau history survives save / restore (RLlib
+    2.60's ``Learner`` does not save connector state).
+
     For this package's actor-critic modules it also does what MAPPO does: the actor
     and the critic get separate Adam optimizers (so gradient clipping applies to
     each apart, and a large value loss cannot shrink the policy's step), and with
     ``value_norm`` the running value-target statistics are updated per minibatch.
     """
+
+    @override(PPOTorchLearner)
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        if self._learner_connector is not None and self._check_component(
+            LEARNER_CONNECTOR_STATE_KEY, components, not_components
+        ):
+            state[LEARNER_CONNECTOR_STATE_KEY] = self._learner_connector.get_state()
+        return state
+
+    @override(PPOTorchLearner)
+    def set_state(self, state: dict) -> None:
+        own = state.get(LEARNER_CONNECTOR_STATE_KEY)
+        super().set_state(
+            {k: v for k, v in state.items() if k != LEARNER_CONNECTOR_STATE_KEY}
+        )
+        if own is not None:
+            if self._learner_connector is None:
+                raise ValueError(
+                    "checkpoint holds learner-connector state but this learner has "
+                    "no learner connector: restore into an algorithm built with the "
+                    "checkpoint's config"
+                )
+            self._learner_connector.set_state(own)
 
     @override(PPOTorchLearner)
     def configure_optimizers_for_module(self, module_id: ModuleID, config=None):
@@ -91,6 +129,7 @@ class RSPPPOTorchLearner(PPOTorchLearner):
             module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
         )
         if C.GATE not in fwd_out:
+            check_finite_loss(loss, module_id=module_id, algo="MAPPO", parts={})
             return loss
         options = RSPOptions.from_algorithm_config(config)
         if options is None:
@@ -108,7 +147,14 @@ class RSPPPOTorchLearner(PPOTorchLearner):
         gate = fwd_out[C.GATE]
         l_pre = preference_loss(gate, batch[C.PREF_TARGET], module.n_agents, mask)
         self._log_rsp(module_id, module.n_agents, batch, gate, l_pre, mask)
-        return loss + options.beta * l_pre
+        total = loss + options.beta * l_pre
+        check_finite_loss(
+            total,
+            module_id=module_id,
+            algo="MAPPO",
+            parts={"ppo_loss": loss, C.PREF_LOSS: l_pre},
+        )
+        return total
 
     def _log_rsp(self, module_id, n_agents, batch, gate, l_pre, mask) -> None:
         with torch.no_grad():

@@ -19,6 +19,7 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms.divergence import check_finite_loss
 from rsp_rllib.algorithms.mappo.mappo_learner import preference_loss
 from rsp_rllib.algorithms.qmix.qmix_learner import QMIXLearner
 from rsp_rllib.algorithms.rsp_options import RSPOptions
@@ -86,7 +87,11 @@ def td_lambda_targets(
 
 
 class QMIXTorchLearner(QMIXLearner, TorchLearner):
-    """The QMIX / QMIX-RSP loss on the joint train batch (``build_train_batch``)."""
+    """The QMIX / QMIX-RSP loss on the joint train batch (``build_train_batch``).
+
+    A NaN / inf loss raises ``rsp_rllib.algorithms.divergence.TrainingDivergedError``
+    (with the TD statistics) before the optimizer step.
+    """
 
     @override(TorchLearner)
     def configure_optimizers(self) -> None:
@@ -145,6 +150,7 @@ class QMIXTorchLearner(QMIXLearner, TorchLearner):
             loss = loss + self._rsp_loss(
                 module_id, config, batch, fwd_out[C.GATE][:, :t], mask, stats
             )
+        check_finite_loss(loss, module_id=module_id, algo="QMIX", parts=stats)
         self.metrics.log_dict(stats, key=module_id, window=1)
         return loss
 
