@@ -125,6 +125,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         self.episodes_per_update = 4
         self.target_update_interval = 200
         self.team_reward = "mean"
+        self.checkpoint_replay = True
         # Agent-network settings (``.sharing()`` / ``.rsp()``).
         self.sharing_mode = "shared"
         self.agent_id_onehot = True
@@ -155,6 +156,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         episodes_per_update: float = NotProvided,
         target_update_interval: int = NotProvided,
         team_reward: str = NotProvided,
+        checkpoint_replay: bool = NotProvided,
         **kwargs: Any,
     ) -> QMIXConfig:
         """QMIX's training settings (plus RLlib's: ``lr``, ``gamma``, ``grad_clip``).
@@ -177,6 +179,9 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 fractional: 0.5 = two updates per episode).
             target_update_interval: Episodes between target-network copies.
             team_reward: "mean" or "sum" over agents of their rewards.
+            checkpoint_replay: Save the replay buffer's contents in checkpoints
+                (default True; False keeps checkpoints small, and a restored run
+                refills the buffer before it trains again).
         """
         super().training(**kwargs)
         given = {
@@ -193,6 +198,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             "episodes_per_update": episodes_per_update,
             "target_update_interval": target_update_interval,
             "team_reward": team_reward,
+            "checkpoint_replay": checkpoint_replay,
         }
         for key, value in given.items():
             if value is not NotProvided:
@@ -278,6 +284,11 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         if self.team_reward not in TEAM_REWARDS:
             raise ValueError(
                 f"team_reward must be one of {TEAM_REWARDS}, got {self.team_reward!r}"
+            )
+        if not isinstance(self.checkpoint_replay, bool):
+            raise ValueError(
+                f"checkpoint_replay must be True or False, got "
+                f"{self.checkpoint_replay!r}"
             )
         if self.sharing_mode not in SHARING_MODES:
             raise ValueError(
@@ -448,12 +459,24 @@ class QMIX(Algorithm):
 
     @override(Algorithm)
     def get_state(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
+        """RLlib's state plus QMIX's own: update credit and the replay buffer.
+
+        Target networks are module state (saved with the learner group), and the
+        epsilon schedule is a function of the lifetime env-step count (saved with
+        the env runners' and the algorithm's metrics), so both come back with
+        RLlib's own state. [decision] The replay buffer (contents, write position,
+        sampling RNG) is saved too, unless ``checkpoint_replay=False``: a restored
+        run then samples the same batches as an uninterrupted one. With the
+        defaults (5000 episodes) that is tens of MB on MPE.
+        """
         state = super().get_state(*args, **kwargs)
-        # The replay buffer itself is not checkpointed (up to 5000 episodes).
-        state["qmix"] = {
+        own: dict[str, Any] = {
             "updates_owed": self._updates_owed,
             "episodes_added": self.replay.num_added,
         }
+        if self.config.checkpoint_replay:
+            own["replay"] = self.replay.get_state()
+        state["qmix"] = own
         return state
 
     @override(Algorithm)
@@ -462,6 +485,8 @@ class QMIX(Algorithm):
         super().set_state(state)
         if own is not None:
             self._updates_owed = float(own["updates_owed"])
+            if "replay" in own:
+                self.replay.set_state(own["replay"])
             self.replay.num_added = int(own["episodes_added"])
 
 

@@ -274,6 +274,49 @@ class EpisodeReplayBuffer:
             count += 1
         return count
 
+    # -- checkpointing ------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: contents, write position, RNG.
+
+        Returns:
+            ``{"capacity", "team_reward", "items": [episode dicts, oldest slot
+            first], "next", "num_added", "shape", "rng"}`` (numpy arrays and plain
+            Python values; the arrays are the buffer's own, not copies).
+        """
+        return {
+            "capacity": self.capacity,
+            "team_reward": self.team_reward,
+            "items": [
+                {f.name: getattr(it, f.name) for f in dataclasses.fields(_Stored)}
+                for it in self._items
+            ],
+            "next": self._next,
+            "num_added": self.num_added,
+            "shape": self._shape,
+            "rng": self._rng.bit_generator.state,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`get_state`'s output.
+
+        Raises:
+            ValueError: If the state was saved with another capacity or team-reward
+                mode than this buffer's (a checkpoint of an incompatible config).
+        """
+        for key in ("capacity", "team_reward"):
+            if state[key] != getattr(self, key):
+                raise ValueError(
+                    f"replay checkpoint has {key}={state[key]!r} but this buffer has "
+                    f"{key}={getattr(self, key)!r}: restore into an algorithm built "
+                    "with the checkpoint's config"
+                )
+        self._items = [_Stored(**it) for it in state["items"]]
+        self._next = int(state["next"])
+        self.num_added = int(state["num_added"])
+        self._shape = None if state["shape"] is None else tuple(state["shape"])
+        self._rng = np.random.default_rng()
+        self._rng.bit_generator.state = state["rng"]
+
     def _check_shape(self, ep: JointEpisode) -> None:
         shape = (
             ep.obs.shape[1],
