@@ -1,0 +1,109 @@
+"""A smoke sweep killed mid-run and rerun with --resume holds every trial once."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rsp_rllib.sweeps.results import read_results
+from tests.sweeps.ray_procs import (
+    kill_ray,
+    kill_tree,
+    private_ray_tmpdir,
+    ray_processes,
+    wait_until,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+BUDGET, ITERS = 6000, 3  # 2000 env steps per MAPPO iteration.
+
+
+def _rows_per_trial(experiment: Path) -> dict[str, int]:
+    return {
+        d.name: len((d / "result.json").read_text().splitlines())
+        for d in experiment.glob("*_s*")
+        if (d / "result.json").is_file()
+    }
+
+
+@pytest.mark.slow
+def test_killed_sweep_resumes_every_trial_once(tmp_path):
+    storage = tmp_path / "storage"
+    ray_tmp = private_ray_tmpdir()
+    env = {**os.environ, "RAY_TMPDIR": ray_tmp, "OMP_NUM_THREADS": "1"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "rsp_rllib.cli",
+        "sweep",
+        "ablation",
+        "--smoke",
+        "--name",
+        "killed",
+        "--algos",
+        "mappo",
+        "mappo-rsp",
+        "mappo-noid",
+        "--seeds",
+        "2",
+        "--budget",
+        str(BUDGET),
+        "--checkpoint-every",
+        "1",
+        "--num-cpus",
+        "2",
+        "--storage",
+        str(storage),
+    ]
+    experiment = storage / "killed-mappo"
+    log = (tmp_path / "first.log").open("w")
+    first = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=log)
+    try:
+        # Kill once the first trial has finished: the others are then running
+        # or pending (2 at a time out of 6).
+        wait_until(
+            lambda: ITERS in _rows_per_trial(experiment).values(),
+            timeout=600,
+            what="a finished trial",
+        )
+        rows_at_kill = _rows_per_trial(experiment)
+        kill_tree(first.pid)
+        first.wait(timeout=60)
+        kill_ray(ray_tmp)
+        assert not ray_processes(ray_tmp)
+        assert len(rows_at_kill) < 6 or min(rows_at_kill.values()) < ITERS
+        assert not (storage / "rsp_results").exists()  # It did not get to the end.
+
+        second = subprocess.run(
+            [*cmd, "--resume"],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=900,
+            check=False,
+        )
+        assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
+        assert "[sweep] resuming killed-mappo" in second.stdout
+        assert "[sweep] killed: 6/6 trials complete" in second.stdout
+    finally:
+        log.close()
+        kill_tree(first.pid)
+        kill_ray(ray_tmp)
+
+    df = read_results(str(storage / "rsp_results"))
+    trials = df.groupby("trial_id")
+    assert trials.ngroups == 6
+    # Every (run, seed) exactly once, each with every iteration exactly once.
+    assert sorted(trials.first()[["run", "seed"]].itertuples(index=False)) == sorted(
+        (r, s) for r in ("mappo", "mappo-rsp", "mappo-noid") for s in (0, 1)
+    )
+    for _, g in trials:
+        assert list(g.sort_values("iteration")["iteration"]) == list(
+            range(1, ITERS + 1)
+        )
+        assert g["env_steps"].max() == BUDGET
+        assert g.sort_values("iteration")["eval_episode_return_mean"].iloc[-1] > 0
+    assert df["trial_complete"].all() and df["trial_status"].eq("ok").all()
