@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 TORCH ?= torch==2.13.0
 BENCH_OUT ?= results/bench
 
-.PHONY: install test test-slow lint format demo bench clean football
+.PHONY: install test test-slow lint format demo bench clean football sweep-smoke
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -36,18 +36,27 @@ test-slow: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/pytest -q -m slow
 
 lint: $(STAMP)
-	$(BIN)/ruff check rsp_rllib tests tuned_examples
-	$(BIN)/ruff format --check rsp_rllib tests tuned_examples
+	$(BIN)/ruff check rsp_rllib tests tuned_examples tune_sweeps
+	$(BIN)/ruff format --check rsp_rllib tests tuned_examples tune_sweeps
 
 format: $(STAMP)
-	$(BIN)/ruff format rsp_rllib tests tuned_examples
-	$(BIN)/ruff check --fix rsp_rllib tests tuned_examples
+	$(BIN)/ruff format rsp_rllib tests tuned_examples tune_sweeps
+	$(BIN)/ruff check --fix rsp_rllib tests tuned_examples tune_sweeps
 
 demo: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.demo --out demo_out
 
 bench: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.bench --out $(BENCH_OUT)
+
+# The ablation smoke sweep (minutes) and its report, under SWEEP_STORAGE. A second
+# call resumes it (nothing left to run: it only collects and reports again).
+SWEEP_STORAGE ?= $(HOME)/ray_results
+sweep-smoke: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/rsp-rllib sweep ablation --smoke \
+		--storage $(SWEEP_STORAGE) \
+		$(if $(wildcard $(SWEEP_STORAGE)/ablation-smoke.plan.json),--resume,)
+	$(BIN)/rsp-rllib report $(SWEEP_STORAGE)/rsp_results
 
 clean:
 	rm -rf $(VENV) demo_out .pytest_cache .ruff_cache *.egg-info
