@@ -12,7 +12,9 @@ features), so the tasks are called "SMAX smacv2_*".
 
 Dead agents (SMAC style): an ally that dies stays in the episode until it ends; its
 observation is all zeros and only the stop action (index 4, jaxmarl's no-op) is
-available. Every agent's info carries ``INFO_ALIVE_KEY`` (alive when it observed
+available (an unavailable action is executed as jaxmarl executes it, with no
+effect, unless ``strict_actions=True``, SMAC's rule, makes it an error). Every
+agent's info carries ``INFO_ALIVE_KEY`` (alive when it observed
 this step, i.e. when it chooses its next action) and ``INFO_WON_KEY`` (True from
 the step the battle is won: every enemy dead and at least one ally alive, exactly
 when jaxmarl pays its win bonus). The metrics callback leaves dead agents out of
@@ -21,8 +23,9 @@ RSA and os at each timestep.
 Rewards: jaxmarl's team reward (the same for every ally, dead ones included): the
 enemies' health lost this step as a fraction of their total, plus
 ``won_battle_bonus`` (1.0) on a win; at most 2 per episode. Episodes end with
-``terminated`` when one side is wiped out, with ``truncated`` after ``max_steps``
-steps (100) otherwise.
+``terminated`` when one side is wiped out, with ``truncated`` after exactly
+``max_steps`` steps (100) otherwise (jaxmarl's own ``done`` comes one step later:
+it tests the limit before counting the step).
 
 Speed: one env step is one jitted XLA call (the heuristic enemy, jaxmarl's 8 world
 sub-steps, observations, state, action masks and the win / alive flags together)
@@ -31,7 +34,10 @@ process and scenario settings and shared by every env instance (jaxmarl's own
 methods compile per instance), so the 16 envs of an env runner compile once.
 JAX is restricted to the CPU and one intra-op thread (``JAX_PLATFORMS=cpu`` and
 ``XLA_FLAGS``, set before jax is first imported, unless already set), so it does
-not compete with Ray and torch for the cores.
+not compete with Ray and torch for the cores, and compiled simulators are kept in
+JAX's persistent cache (``JAX_COMPILATION_CACHE_DIR``, default
+``~/.cache/rsp_rllib/jax``) so that later processes (env runners, reruns) skip
+most of the compilation.
 
 Seeding: ``reset(seed=s)`` starts a JAX key stream ``PRNGKey(s)`` that drives the
 scenario draw (SMACv2 unit types and start positions), the enemy and the
@@ -91,16 +97,24 @@ SMAX_DEFAULTS: dict[str, Any] = {
     "attack_mode": "closest",
     # Reward for winning the battle, on top of the damage reward.
     "won_battle_bonus": 1.0,
+    # Raise on an unavailable action (SMAC's rule) instead of letting jaxmarl
+    # execute it (an attack out of range or a dead unit's move does nothing).
+    "strict_actions": False,
 }
 
 #: The pip extra that installs jaxmarl.
 SMAX_EXTRA = "smax"
 #: Index of jaxmarl's stop action: the only one a dead unit may take (its no-op).
 NOOP_ACTION = 4
-#: What JAX gets unless the user set these variables before jax was imported.
+#: What JAX gets unless the user set these variables before jax was imported: the
+#: CPU, one intra-op thread, and a persistent compilation cache in the user's cache
+#: folder (a simulator compiles in 5-20 s here; from the cache in about 1 s).
 JAX_ENV_DEFAULTS: dict[str, str] = {
     "JAX_PLATFORMS": "cpu",
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+    "JAX_COMPILATION_CACHE_DIR": os.path.join(
+        os.path.expanduser("~"), ".cache", "rsp_rllib", "jax"
+    ),
 }
 _ATTACK_MODES = ("closest", "random")
 
@@ -122,9 +136,21 @@ def import_jaxmarl(task: str = "The smax tasks") -> Any:
         SMAXMissingError: If jaxmarl (or jax) cannot be imported; the message names
             the ``smax`` extra.
     """
+    user_set = {name for name in JAX_ENV_DEFAULTS if name in os.environ}
     for name, value in JAX_ENV_DEFAULTS.items():
         os.environ.setdefault(name, value)
     try:
+        import jax
+
+        # ``import ray.rllib`` imports flax and with it jax when they are installed,
+        # before these variables were set: apply the ones jax reads at import. (XLA
+        # reads XLA_FLAGS when its CPU backend starts, at the first computation.)
+        for name, option in (
+            ("JAX_PLATFORMS", "jax_platforms"),
+            ("JAX_COMPILATION_CACHE_DIR", "jax_compilation_cache_dir"),
+        ):
+            if name not in user_set and getattr(jax.config, option) is None:
+                jax.config.update(option, os.environ[name])
         import jaxmarl
     except ImportError as err:
         raise SMAXMissingError(
@@ -229,21 +255,24 @@ class _Simulator:
             # same types (otherwise the second step call compiles again).
             return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), tree)
 
-        def outputs(obs: dict, state: Any, reward: Any, over: Any) -> tuple:
+        def outputs(obs: dict, state: Any, reward: Any) -> tuple:
             inner = state.state
             alive = inner.unit_alive
             allies_alive = alive[:n_allies]
             enemies_dead = ~alive[n_allies:]
             battle_over = ~allies_alive.any() | enemies_dead.all()
             won = enemies_dead.all() & allies_alive.any()
+            # jaxmarl checks its step limit before counting the step (its episodes
+            # last max_steps + 1 steps); here they last exactly max_steps.
+            timeout = inner.step >= max_steps
             avail = env.get_avail_actions(state)
             return (
                 jnp.stack([obs[a] for a in agents]).astype(jnp.float32),
                 obs["world_state"].astype(jnp.float32),
                 jnp.stack([avail[a] for a in agents]).astype(jnp.uint8),
                 jnp.asarray(reward, jnp.float32),
-                over & battle_over,
-                over & ~battle_over,
+                battle_over,
+                timeout & ~battle_over,
                 won,
                 allies_alive,
             )
@@ -252,15 +281,15 @@ class _Simulator:
             key, sub = jax.random.split(key)
             obs, state = env.reset(sub)
             state = strong(state)
-            out = outputs(obs, state, 0.0, jnp.array(False))
+            out = outputs(obs, state, 0.0)
             return key, state, out
 
         def step(key: Any, state: Any, actions: Any) -> tuple:
             key, sub = jax.random.split(key)
             act = {a: actions[i] for i, a in enumerate(agents)}
-            obs, state, rewards, dones, _ = env.step_env(sub, state, act)
+            obs, state, rewards, _, _ = env.step_env(sub, state, act)
             state = strong(state)
-            out = outputs(obs, state, rewards[agents[0]], dones["__all__"])
+            out = outputs(obs, state, rewards[agents[0]])
             return key, state, out
 
         self.reset = jax.jit(reset)
@@ -317,6 +346,7 @@ class SMAXParallelEnv(ParallelEnv):
         enemy_shoots: bool = SMAX_DEFAULTS["enemy_shoots"],
         attack_mode: str = SMAX_DEFAULTS["attack_mode"],
         won_battle_bonus: float = SMAX_DEFAULTS["won_battle_bonus"],
+        strict_actions: bool = SMAX_DEFAULTS["strict_actions"],
     ) -> None:
         """Builds (or reuses) the jitted simulator and the spaces.
 
@@ -326,6 +356,10 @@ class SMAXParallelEnv(ParallelEnv):
             enemy_shoots: Whether the heuristic enemy shoots.
             attack_mode: The enemy's targeting, ``"closest"`` or ``"random"``.
             won_battle_bonus: Reward for a win on top of the damage reward.
+            strict_actions: Raise on an action whose mask entry is 0 (SMAC's rule).
+                Off by default: jaxmarl defines every action in ``[0, K)`` (an
+                unavailable attack or a dead unit's move has no effect), and
+                RLlib's env check steps with unmasked random actions.
 
         Raises:
             ValueError: On an unknown scenario or an invalid setting.
@@ -334,6 +368,12 @@ class SMAXParallelEnv(ParallelEnv):
         super().__init__()
         _check_scenario(scenario)
         settings = _check_config(max_steps, enemy_shoots, attack_mode, won_battle_bonus)
+        if not isinstance(strict_actions, (bool, np.bool_)):
+            raise ValueError(
+                f"strict_actions={strict_actions!r} is not valid: expected True or "
+                "False."
+            )
+        self.strict_actions = bool(strict_actions)
         self.scenario = scenario
         self.render_mode = None
         self._sim = _simulator(scenario, *settings)
@@ -448,8 +488,8 @@ class SMAXParallelEnv(ParallelEnv):
         Raises:
             RuntimeError: If the episode is over (or never started).
             ValueError: If an agent's action is missing, extra, outside ``[0, K)``
-                or not available (the message names the agent, the action and the
-                available ones).
+                or, with ``strict_actions``, not available (the message names the
+                agent, the action and the available ones).
         """
         if not self.agents:
             raise RuntimeError(
@@ -466,7 +506,7 @@ class SMAXParallelEnv(ParallelEnv):
             )
         acts = np.fromiter((actions[a] for a in agents), np.int64, len(agents))
         bad = (acts < 0) | (acts >= self.n_actions)
-        if not bad.any():
+        if self.strict_actions and not bad.any():
             bad = self._avail[np.arange(len(agents)), acts] == 0
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
