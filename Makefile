@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 TORCH ?= torch==2.13.0
 BENCH_OUT ?= results/bench
 
-.PHONY: install test test-slow lint format demo bench clean football sweep-smoke
+.PHONY: install test test-slow lint format demo bench clean football smax sweep-smoke
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -28,6 +28,10 @@ FOOTBALL_WHEEL_CACHE ?= $(HOME)/.cache/rsp_rllib/wheels
 football: $(STAMP)
 	VENV=$(VENV) FOOTBALL_WHEEL_CACHE=$(FOOTBALL_WHEEL_CACHE) \
 		scripts/football_wheel.sh $(if $(filter 1,$(FOOTBALL_APT)),--apt,)
+
+# SMAX (the `smax` extra: jaxmarl, jax): pure wheels, ~1 GB, about a minute.
+smax: $(STAMP)
+	$(BIN)/pip install -q -e ".[dev,smax]"
 
 test: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/pytest -q
