@@ -2,9 +2,11 @@
 
 A NaN / inf loss would otherwise step the optimizer into NaN weights, and training
 would go on with a silently dead model. The learners call :func:`check_finite_loss`
-on every minibatch loss before the backward pass; it raises
-:class:`TrainingDivergedError` (a ``FloatingPointError``), which ends
-``Algorithm.train()`` and so the Tune trial, with a message saying what diverged.
+on every minibatch loss before the backward pass and
+:func:`check_finite_gradients` before every optimizer step (MAPPO also checks its
+ValueNorm statistics); each raises :class:`TrainingDivergedError` (a
+``FloatingPointError``), which ends ``Algorithm.train()`` and so the Tune trial,
+with a message saying what diverged.
 """
 
 from __future__ import annotations
@@ -52,4 +54,34 @@ def check_finite_loss(
         "too high a learning rate, unscaled rewards or observations (very large "
         "values), or no gradient clipping; resume from the last checkpoint with a "
         "lower lr or scaled rewards."
+    )
+
+
+def check_finite_gradients(
+    gradients: Mapping[Any, torch.Tensor | None], *, algo: str
+) -> None:
+    """Raises ``TrainingDivergedError`` if any gradient holds NaN / inf.
+
+    A finite loss can still overflow in the backward pass; clipping an infinite
+    norm then writes NaN into every parameter. Checked before the optimizer step.
+
+    Args:
+        gradients: ``{param ref: grad}`` as RLlib's ``apply_gradients`` gets them.
+        algo: "MAPPO" or "QMIX" (named in the message).
+
+    Raises:
+        TrainingDivergedError: If a gradient is not finite.
+    """
+    grads = [g for g in gradients.values() if g is not None]
+    if not grads:
+        return
+    norms = torch.stack([g.detach().abs().amax() for g in grads])
+    if bool(torch.isfinite(norms).all()):
+        return
+    bad = int((~torch.isfinite(norms)).sum())
+    raise TrainingDivergedError(
+        f"{algo} training diverged: {bad} of {len(grads)} gradient tensors hold NaN "
+        "or inf. No optimizer step was taken. Typical causes: too high a learning "
+        "rate or unscaled rewards / observations; resume from the last checkpoint "
+        "with a lower lr or scaled rewards."
     )

@@ -127,7 +127,8 @@ class FaultyParallelEnv(ParallelEnv):
         self.log_dir = None if log_dir is None else Path(log_dir)
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.instance = f"{os.getpid()}-{next(_INSTANCES)}"
+        self.instance_pid = os.getpid()
+        self.instance = f"{self.instance_pid}-{next(_INSTANCES)}"
         entropy = [os.getpid(), int(self.instance.split("-")[1])]
         if seed is not None:
             entropy.insert(0, int(seed))

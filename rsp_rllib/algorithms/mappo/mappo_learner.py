@@ -12,7 +12,11 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from rsp_rllib import constants as C
-from rsp_rllib.algorithms.divergence import check_finite_loss
+from rsp_rllib.algorithms.divergence import (
+    TrainingDivergedError,
+    check_finite_gradients,
+    check_finite_loss,
+)
 from rsp_rllib.algorithms.rsp_options import RSPOptions
 
 
@@ -53,9 +57,10 @@ class RSPPPOTorchLearner(PPOTorchLearner):
     Modules without a gate (baselines, the gate-free ablation) train as plain PPO.
     RSP options come from ``config.learner_config_dict["rsp"]``.
 
-    Every minibatch loss is checked: a NaN / inf loss raises
-    ``rsp_rllib.algorithms.divergence.TrainingDivergedError`` before the optimizer
-    step (the trial stops with a message instead of training a NaN model).
+    Every minibatch loss, every gradient and the ValueNorm statistics are checked:
+    NaN / inf raises ``rsp_rllib.algorithms.divergence.TrainingDivergedError``
+    before the optimizer step (the trial stops with a message instead of training
+    a NaN model).
 
     Its state (checkpoints) includes the learner connector pipeline's state, so
     the ``PreferenceTargetConnector``'s tau history survives save / restore (RLlib
@@ -124,7 +129,9 @@ class RSPPPOTorchLearner(PPOTorchLearner):
         if getattr(module, "cfg", {}).get("value_norm"):
             targets = batch[Postprocessing.VALUE_TARGETS]
             mask = batch.get(Columns.LOSS_MASK)
-            module.update_value_norm(targets if mask is None else targets[mask])
+            self._update_value_norm(
+                module_id, module, targets if mask is None else targets[mask]
+            )
         loss = super().compute_loss_for_module(
             module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
         )
@@ -155,6 +162,29 @@ class RSPPPOTorchLearner(PPOTorchLearner):
             parts={"ppo_loss": loss, C.PREF_LOSS: l_pre},
         )
         return total
+
+    @override(PPOTorchLearner)
+    def apply_gradients(self, gradients_dict) -> None:
+        check_finite_gradients(gradients_dict, algo="MAPPO")
+        super().apply_gradients(gradients_dict)
+
+    @staticmethod
+    def _update_value_norm(module_id: ModuleID, module, targets) -> None:
+        """ValueNorm update; on overflow restores the statistics and raises."""
+        names = ("vn_mean", "vn_mean_sq", "vn_debias")
+        before = {n: getattr(module, n).clone() for n in names}
+        module.update_value_norm(targets)
+        if all(bool(torch.isfinite(getattr(module, n)).all()) for n in names):
+            return
+        for n, value in before.items():
+            getattr(module, n).copy_(value)
+        raise TrainingDivergedError(
+            f"MAPPO training diverged: the value-normalisation statistics of module "
+            f"{module_id!r} overflowed (value targets up to "
+            f"{float(targets.abs().max()):.3g}). No update was applied. Scale the "
+            "rewards down (e.g. a reward-scaling env wrapper) and resume from the "
+            "last checkpoint."
+        )
 
     def _log_rsp(self, module_id, n_agents, batch, gate, l_pre, mask) -> None:
         with torch.no_grad():

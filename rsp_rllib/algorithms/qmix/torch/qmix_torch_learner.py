@@ -19,7 +19,10 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from rsp_rllib import constants as C
-from rsp_rllib.algorithms.divergence import check_finite_loss
+from rsp_rllib.algorithms.divergence import (
+    check_finite_gradients,
+    check_finite_loss,
+)
 from rsp_rllib.algorithms.mappo.mappo_learner import preference_loss
 from rsp_rllib.algorithms.qmix.qmix_learner import QMIXLearner
 from rsp_rllib.algorithms.rsp_options import RSPOptions
@@ -89,8 +92,9 @@ def td_lambda_targets(
 class QMIXTorchLearner(QMIXLearner, TorchLearner):
     """The QMIX / QMIX-RSP loss on the joint train batch (``build_train_batch``).
 
-    A NaN / inf loss raises ``rsp_rllib.algorithms.divergence.TrainingDivergedError``
-    (with the TD statistics) before the optimizer step.
+    A NaN / inf loss or gradient raises
+    ``rsp_rllib.algorithms.divergence.TrainingDivergedError`` (with the TD
+    statistics) before the optimizer step.
     """
 
     @override(TorchLearner)
@@ -106,6 +110,11 @@ class QMIXTorchLearner(QMIXLearner, TorchLearner):
             params=params,
             lr_or_lr_schedule=self.config.lr,
         )
+
+    @override(TorchLearner)
+    def apply_gradients(self, gradients_dict) -> None:
+        check_finite_gradients(gradients_dict, algo="QMIX")
+        super().apply_gradients(gradients_dict)
 
     @override(Learner)
     def compute_loss_for_module(
