@@ -20,6 +20,7 @@ from ray.rllib.utils.annotations import override
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
 from rsp_rllib.algorithms.wiring import LearnerFactory
 from rsp_rllib.callbacks import RSPMetricsCallback
+from rsp_rllib.env_runners import BatchedMetricsEnvRunner
 from rsp_rllib.rl_modules import (
     IndividualPolicyModule,
     RSPPolicyModule,
@@ -64,6 +65,8 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         self.num_env_runners = 0
         self.num_envs_per_env_runner = 16
         self.rollout_fragment_length = 25
+        # RLlib's sampling loop with its per-step counters logged once per sample.
+        self.env_runner_cls = BatchedMetricsEnvRunner
         self.callbacks(RSPMetricsCallback)
         self._init_marl()
         # MARL settings (set through the builder methods below).

@@ -1,0 +1,5 @@
+"""EnvRunners: RLlib's MultiAgentEnvRunner with less per-step Python."""
+
+from rsp_rllib.env_runners.batched_metrics import BatchedMetricsEnvRunner
+
+__all__ = ["BatchedMetricsEnvRunner"]
