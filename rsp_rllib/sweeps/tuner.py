@@ -48,6 +48,7 @@ _PROGRESS = {
 METRIC_COLUMNS = {
     "training_iteration": "iter",
     STEPS_KEY: "steps",
+    f"{PROGRESS_KEY}/steps_per_s": "steps/s",
     f"{PROGRESS_KEY}/return": "return",
     f"{PROGRESS_KEY}/win": "win",
     f"{PROGRESS_KEY}/rsa": "RSA",
@@ -55,6 +56,7 @@ METRIC_COLUMNS = {
     f"{PROGRESS_KEY}/test_win": "test win",
     f"{PROGRESS_KEY}/test_rsa": "test RSA",
     "time_total_s": "time (s)",
+    f"{PROGRESS_KEY}/eta_s": "ETA (s)",
 }
 PARAMETER_COLUMNS = {
     f"{SWEEP_KEY}/run": "run",
@@ -70,9 +72,10 @@ class TrialResultHook:
        every ``evaluation_interval`` iterations; this makes the trial's last row
        (the one Tune stops on) always carry test metrics, like
        ``run_training``'s final evaluation.
-    2. A compact copy of the headline metrics under ``result[PROGRESS_KEY]``
-       for Tune's table (its column lookup splits keys at "/", which RLlib's
-       metric names such as ``team/episode_return_mean`` contain).
+    2. A compact copy of the headline metrics, plus env steps/s and the ETA
+       of the trial, under ``result[PROGRESS_KEY]`` for Tune's table (its column
+       lookup splits keys at "/", which RLlib's metric names such as
+       ``team/episode_return_mean`` contain).
 
     Args:
         budget: Env steps of the trial (Tune's stop criterion).
@@ -86,11 +89,16 @@ class TrialResultHook:
         if steps >= self.budget and eval_metrics(result)["eval_num_episodes"] is None:
             result["evaluation"] = algorithm.evaluate()
         row = flatten_result(result)
-        result[PROGRESS_KEY] = {
+        progress = {
             short: row[key]
             for short, key in _PROGRESS.items()
             if row.get(key) is not None
         }
+        elapsed = result.get("time_total_s") or 0.0
+        if steps and elapsed > 0:
+            progress["steps_per_s"] = steps / elapsed
+            progress["eta_s"] = max(self.budget - steps, 0) / progress["steps_per_s"]
+        result[PROGRESS_KEY] = progress
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, TrialResultHook) and other.budget == self.budget
