@@ -39,7 +39,8 @@ MPE_LEARNING = ("mappo", "mappo-rsp", "qmix", "qmix-rsp")
 MAPPO_THROUGHPUT = ("mappo", "mappo-rsp", "mappo-noid", "mappo-noshare")
 MAPPO_LEARNING = ("mappo-noid", "mappo", "mappo-noshare", "mappo-rsp")
 #: Which base each RSP variant's throughput is compared with.
-BASE_OF = {"mappo-rsp": "mappo", "qmix-rsp": "qmix"}
+BASE_OF = {"mappo-rsp": "mappo", "qmix-rsp": "qmix", "qmix-rsp-sharedtrunk": "qmix"}
+QMIX_THROUGHPUT = ("qmix", "qmix-rsp", "qmix-rsp-sharedtrunk")
 
 
 def _available(names: tuple[str, ...]) -> list[str]:
@@ -221,11 +222,11 @@ def main(argv: list[str] | None = None) -> int:
     # Throughput keeps every algorithm built at once (interleaved rounds), each with
     # its own env runner actors, while only one trains at a time: declare enough
     # logical CPUs for the idle actors to exist. The machine has 2 real cores.
-    n_algos = len(MAPPO_THROUGHPUT) + 2
+    n_algos = len(MAPPO_THROUGHPUT) + len(QMIX_THROUGHPUT)
     ray.init(num_cpus=2 + n_algos, include_dashboard=False, log_to_driver=False)
     try:
         if not args.skip_throughput:
-            algos = _available(MAPPO_THROUGHPUT) + _available(("qmix", "qmix-rsp"))
+            algos = _available(MAPPO_THROUGHPUT) + _available(QMIX_THROUGHPUT)
             tp = throughput(THROUGHPUT_TASKS, algos, (0, 1), args.rounds, seed=0)
             atomic_write_bytes(out / "throughput.csv", tp.to_csv(index=False).encode())
             part = "## Throughput (env steps/s, interleaved rounds, one process)\n\n"

@@ -106,6 +106,15 @@ ALGORITHMS: dict[str, AlgoVariant] = {
             uses_beta=True,
         ),
         AlgoVariant(
+            "qmix-rsp-sharedtrunk",
+            "qmix",
+            "rsp-shared-trunk",
+            "QMIX-RSP with the individual heads on the shared GRU (one GRU: faster, "
+            "learns slower; results/qmix/rsp_trunk_variants.md)",
+            lambda beta: QMIXConfig().rsp(share_trunk=True, **_rsp_kwargs(beta)),
+            uses_beta=True,
+        ),
+        AlgoVariant(
             "qmix-rsp-nopref",
             "qmix",
             "rsp-no-pref",

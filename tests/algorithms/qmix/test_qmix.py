@@ -388,7 +388,10 @@ def test_registry_variants(ray_start, name):
     finally:
         algo.stop()
     learner = result["learners"][C.SHARED_MODULE_ID]
-    assert (C.PREF_LOSS in learner) == (name in ("qmix-rsp", "qmix-rsp-nopref"))
+    with_gate = ("qmix-rsp", "qmix-rsp-nopref", "qmix-rsp-sharedtrunk")
+    assert (C.PREF_LOSS in learner) == (name in with_gate)
+    rsp = algo.config.rsp_options
+    assert (rsp is not None and rsp.share_trunk) == (name == "qmix-rsp-sharedtrunk")
     mixer = algo.config.mixer
     assert mixer is (VDNMixer if name == "vdn" else QMixer)
     assert algo.config.agent_id_onehot == (name != "qmix-noid")
