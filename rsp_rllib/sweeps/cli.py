@@ -9,18 +9,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import re
 import sys
 from typing import Any
 
-from rsp_rllib.sweeps.grids import SWEEPS, SweepPlan, plan_sweep
+from rsp_rllib.sweeps.grids import NAME_RE, SWEEPS, SweepPlan, plan_sweep
 from rsp_rllib.sweeps.storage import absolute, join
 
 #: Tune's conventional storage folder.
 DEFAULT_STORAGE = "~/ray_results"
 #: The results dataset's folder under the storage path (unless --results).
 RESULTS_DIRNAME = "rsp_results"
-_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 #: Plan fields that define the grid (compared on --resume).
 _GRID_FIELDS = (
@@ -60,7 +58,7 @@ def _nonneg_float(s: str) -> float:
 
 
 def _name(s: str) -> str:
-    if not _NAME_RE.match(s):
+    if not NAME_RE.match(s):
         raise argparse.ArgumentTypeError(
             f"--name must be letters, digits, '_', '.', '-' (a folder and partition "
             f"name), got {s!r}"
@@ -276,7 +274,16 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
     trials = df.groupby("trial_id").agg(
         complete=("trial_complete", "first"), status=("trial_status", "first")
     )
-    n_ok = int(((trials["status"] == "ok") & trials["complete"]).sum())
+    good = (trials["status"] == "ok") & trials["complete"]
+    n_ok = int(good.sum())
+    bad = sorted(trials.index[~good])
+    if n_ok < plan.num_trials:
+        print(
+            f"[sweep] {plan.name}: {plan.num_trials - n_ok} trials failed or did not "
+            f"finish (with rows: {bad}); Tune's logs are under {storage}; rerun "
+            "with --resume to continue them",
+            file=sys.stderr,
+        )
     print(
         f"[sweep] {plan.name}: {n_ok}/{plan.num_trials} trials complete, "
         f"{len(df)} rows -> {written['path']}\n"

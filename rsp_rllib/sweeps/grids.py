@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -240,6 +241,10 @@ class SweepPlan:
         return cls(**d)
 
 
+#: Allowed sweep names (a folder and a partition value).
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
 def _run_label(algo: str, beta: float | None) -> str:
     return algo if beta is None else f"{algo}@beta={beta:g}"
 
@@ -271,6 +276,11 @@ def plan_sweep(
     from rsp_rllib.envs import resolve_env
 
     d = get_sweep(sweep)
+    if name is not None and not NAME_RE.match(name):
+        raise ValueError(
+            f"sweep name must be letters, digits, '_', '.', '-' (a folder and "
+            f"partition name), got {name!r}"
+        )
     size = d.smoke if smoke else d.full
     algos = tuple(algos) if algos is not None else size.algos
     tasks = tuple(tasks) if tasks is not None else size.tasks

@@ -70,6 +70,7 @@ def test_beta_sweep_grid_and_overrides():
         ({"betas": [-1.0]}, "betas must be >= 0"),
         ({"algos": ["mappo", "mappo"]}, "duplicate"),
         ({"num_env_runners": -1}, "num_env_runners must be >= 0"),
+        ({"name": "../x"}, "sweep name must be letters"),
     ],
 )
 def test_bad_input_is_named(kwargs, match):
