@@ -214,9 +214,9 @@ class _Simulator:
         reset: jitted ``key -> (key, state, outputs)``.
         step: jitted ``(key, state, int32 actions [n]) -> (key, state, outputs)``.
 
-    ``outputs`` is ``(obs float32 [n, L], world_state float32 [S], avail uint8
-    [n, K], team reward float32 [], terminated bool [], truncated bool [], won bool
-    [], alive bool [n])``.
+    ``outputs`` is one flat float32 vector ``[n*L + S + n*K + 4 + n]``: obs,
+    world_state, avail, (team reward, terminated, truncated, won), alive; split by
+    :meth:`to_numpy`.
     """
 
     def __init__(
@@ -266,16 +266,23 @@ class _Simulator:
             # last max_steps + 1 steps); here they last exactly max_steps.
             timeout = inner.step >= max_steps
             avail = env.get_avail_actions(state)
-            return (
-                jnp.stack([obs[a] for a in agents]).astype(jnp.float32),
-                obs["world_state"].astype(jnp.float32),
-                jnp.stack([avail[a] for a in agents]).astype(jnp.uint8),
-                jnp.asarray(reward, jnp.float32),
-                battle_over,
-                timeout & ~battle_over,
-                won,
+            # One flat float32 vector: a single device-to-numpy transfer per step
+            # (eight separate arrays cost ~40% of a step).
+            parts = (
+                jnp.stack([obs[a] for a in agents]).reshape(-1),
+                obs["world_state"].reshape(-1),
+                jnp.stack([avail[a] for a in agents]).reshape(-1),
+                jnp.stack(
+                    [
+                        jnp.asarray(reward),
+                        battle_over,
+                        timeout & ~battle_over,
+                        won,
+                    ]
+                ).astype(jnp.float32),
                 allies_alive,
             )
+            return jnp.concatenate([p.astype(jnp.float32) for p in parts])
 
         def reset(key: Any) -> tuple:
             key, sub = jax.random.split(key)
@@ -295,15 +302,34 @@ class _Simulator:
         self.reset = jax.jit(reset)
         self.step = jax.jit(step)
         self._key_fn = jax.random.PRNGKey
-        self._device_get = jax.device_get
+        n, L, S, K = self.n_agents, self.obs_dim, self.state_dim, self.n_actions
+        self._ends = np.cumsum([n * L, S, n * K, 4, n])
 
     def key(self, seed: int) -> Any:
         """Returns ``jax.random.PRNGKey(seed)``."""
         return self._key_fn(seed)
 
-    def to_numpy(self, out: tuple) -> tuple:
-        """Moves a jitted call's outputs to numpy in one transfer."""
-        return self._device_get(out)
+    def to_numpy(self, out: Any) -> tuple:
+        """Moves a jitted call's flat output to numpy and splits it.
+
+        Returns:
+            ``(obs float32 [n, L], world_state float32 [S], avail int8 [n, K],
+            team reward float, terminated bool, truncated bool, won bool,
+            alive bool [n])``.
+        """
+        flat = np.asarray(out)
+        obs, state, avail, scalars, alive = np.split(flat, self._ends[:-1])
+        n = self.n_agents
+        return (
+            obs.reshape(n, self.obs_dim),
+            state,
+            avail.reshape(n, self.n_actions).astype(np.int8),
+            float(scalars[0]),
+            bool(scalars[1]),
+            bool(scalars[2]),
+            bool(scalars[3]),
+            alive > 0.5,
+        )
 
 
 @functools.cache
@@ -426,19 +452,17 @@ class SMAXParallelEnv(ParallelEnv):
         obs, world_state, avail, reward, term, trunc, won, alive = self._sim.to_numpy(
             out
         )
-        avail = avail.astype(np.int8)
         self._world_state = world_state
         self._avail = avail
         obs_dict = {
             a: {PZ_OBSERVATION_KEY: obs[i], PZ_ACTION_MASK_KEY: avail[i]}
             for i, a in enumerate(self.possible_agents)
         }
-        won = bool(won)
         infos = {
             a: {INFO_ALIVE_KEY: bool(alive[i]), INFO_WON_KEY: won}
             for i, a in enumerate(self.possible_agents)
         }
-        return obs_dict, float(reward), bool(term), bool(trunc), infos
+        return obs_dict, reward, term, trunc, infos
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
