@@ -99,6 +99,24 @@ def test_parallel_api(gfootball):
         env.close()
 
 
+@pytest.mark.parametrize("scenario", sorted(football.GRF_SCENARIOS))
+def test_every_task_builds_and_steps(gfootball, scenario):
+    n = football.GRF_SCENARIOS[scenario]
+    env = make_parallel_env(f"grf/{scenario}")
+    try:
+        obs, infos = env.reset(seed=0)
+        assert env.agents == [f"player_{i}" for i in range(n)]
+        assert all(o.shape == (115,) for o in obs.values())
+        assert env.state().shape == (n * 115,)
+        for _ in range(10):
+            if not env.agents:
+                break
+            obs, rew, *_ = env.step(dict.fromkeys(env.agents, RIGHT))
+            assert len(obs) == len(rew) == n
+    finally:
+        env.close()
+
+
 def test_shapes_masks_state_and_rewards_through_the_rllib_wrapper(gfootball):
     from rsp_rllib.envs.wrappers import RSPMultiAgentEnv
 

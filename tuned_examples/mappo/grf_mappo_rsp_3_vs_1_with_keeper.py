@@ -8,7 +8,7 @@ How to run:
     (add --as-test to fail unless the expected greedy win rate is reached)
     The same run with progress.parquet / summary.json output:
     .venv/bin/rsp-rllib train --algo mappo-rsp --env grf/academy_3_vs_1_with_keeper \
-        --steps N --seed S --out OUT
+        --env-config checkpoint_reward=True --steps N --seed S --out OUT
 
 Results to expect (2-core CPU):
     RESULTS
@@ -18,8 +18,10 @@ from rsp_rllib import MAPPOConfig
 from rsp_rllib.tuned import run_tuned_example
 
 TASK = "grf/academy_3_vs_1_with_keeper"
+# Scoring + checkpoint reward, as the MAPPO paper's GRF runs (win = scored either way).
+ENV_CONFIG = {"checkpoint_reward": True}
 
-config = MAPPOConfig().task(TASK).rsp(beta=0.01)
+config = MAPPOConfig().task(TASK, ENV_CONFIG).rsp(beta=0.01)
 
 # pymarl2's GRF budget (t_max 2.05M env steps); hours on this machine, see above.
 stop = {"num_env_steps_sampled_lifetime": 2_000_000}
