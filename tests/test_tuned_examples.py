@@ -14,6 +14,8 @@ EXAMPLES = sorted(
 def test_tuned_example_config_validates(path):
     if path.stem.startswith("grf_"):  # validate() builds the env: needs gfootball.
         pytest.importorskip("gfootball")
+    if path.stem.startswith("smax_"):  # validate() builds the env: needs jaxmarl.
+        pytest.importorskip("jaxmarl")
     spec = importlib.util.spec_from_file_location(path.stem, path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)  # Nothing runs: training is under __main__.

@@ -1,0 +1,319 @@
+"""Speed of the third-party testbeds (SMAX, GRF): simulator, wrapper, training.
+
+``python -m rsp_rllib.bench_testbeds --tasks smax/smacv2_5_units --out
+results/testbeds`` measures, per task:
+
+1. **Raw env steps/s** under uniform random valid actions, of the simulator called
+   directly (the task family's ``simulator_steps_per_second``: ``smax`` ->
+   :mod:`rsp_rllib.envs.smax`, ``grf`` -> :mod:`rsp_rllib.envs.football`) and of
+   the wrapped task as RLlib steps it (:class:`~rsp_rllib.envs.RSPMultiAgentEnv`
+   over the PettingZoo env), and their ratio (the wrappers' overhead). For SMAX
+   also the simulator vmapped over 16 envs, what a vectorised env runner could get
+   (RLlib 2.60's ``MultiAgentEnvRunner`` steps its envs one by one).
+2. **Training env steps/s** of each algorithm (default qmix, qmix-rsp, mappo,
+   mappo-rsp) with :func:`rsp_rllib.bench.throughput`: all built at once, one
+   warm-up iteration each, then interleaved rounds.
+
+Files in ``--out`` (written atomically; rows of tasks measured again replace the
+old ones, other tasks' rows are kept, so the families can be measured apart):
+``raw_throughput.csv``, ``train_throughput.csv`` and ``throughput.md``.
+
+``--summarize-runs DIR`` instead tabulates and plots the ``rsp-rllib train`` runs
+below ``DIR`` (win rate, RSA, return; see :func:`summarize_runs`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import platform
+import time
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pandas as pd
+
+from rsp_rllib import constants as C
+from rsp_rllib.train import atomic_write_bytes, atomic_write_parquet
+
+#: Task family -> module exposing ``simulator_steps_per_second(scenario, seconds,
+#: seed)``.
+SIMULATOR_MODULES: dict[str, str] = {
+    "smax": "rsp_rllib.envs.smax",
+    "grf": "rsp_rllib.envs.football",
+}
+DEFAULT_ALGOS = ("qmix", "qmix-rsp", "mappo", "mappo-rsp")
+#: Envs of the vmapped SMAX measurement (RLlib's default envs per runner here).
+SMAX_VMAP_ENVS = 16
+
+
+def simulator_module(task: str) -> ModuleType:
+    """The testbed module of ``task``'s family.
+
+    Raises:
+        ValueError: If the family has no simulator benchmark.
+    """
+    family = task.split("/", 1)[0]
+    if family not in SIMULATOR_MODULES:
+        raise ValueError(
+            f"Task {task!r}: family {family!r} has no simulator benchmark; expected "
+            f"one of {sorted(SIMULATOR_MODULES)}."
+        )
+    return importlib.import_module(SIMULATOR_MODULES[family])
+
+
+def wrapped_steps_per_second(task: str, seconds: float, seed: int = 0) -> float:
+    """Joint env steps/s of the wrapped task under uniform random valid actions.
+
+    Steps :class:`~rsp_rllib.envs.RSPMultiAgentEnv` (what RLlib's env runner
+    steps), drawing each agent's action uniformly among those its action mask
+    allows, resetting when ``"__all__"`` is done. Construction and the first reset
+    and step (compilation) are not timed.
+
+    Args:
+        task: A registered task name.
+        seconds: Positive wall time to run for.
+        seed: Seeds the env and the actions.
+
+    Returns:
+        Joint env steps per second.
+    """
+    from rsp_rllib.envs import RSPMultiAgentEnv
+
+    if not seconds > 0:
+        raise ValueError(f"seconds must be positive, got {seconds!r}.")
+    env = RSPMultiAgentEnv({"env": task})
+    rng = np.random.default_rng(seed)
+
+    def act(obs: dict) -> dict:
+        agents = list(obs)
+        mask = np.stack([obs[a][C.ACTION_MASK_KEY] for a in agents])
+        choice = (rng.random(mask.shape) * mask).argmax(1)
+        return dict(zip(agents, choice.tolist(), strict=True))
+
+    try:
+        obs, _ = env.reset(seed=seed)
+        obs, *_ = env.step(act(obs))  # Compiles jitted simulators.
+        obs, _ = env.reset()
+        steps = 0
+        start = time.perf_counter()
+        while (elapsed := time.perf_counter() - start) < seconds:
+            obs, _, term, trunc, _ = env.step(act(obs))
+            steps += 1
+            if term["__all__"] or trunc["__all__"]:
+                obs, _ = env.reset()
+    finally:
+        env.close()
+    return steps / elapsed
+
+
+def raw_throughput(tasks: list[str], seconds: float, seed: int) -> pd.DataFrame:
+    """Part 1 (see the module docstring): one row per task and measurement."""
+    rows = []
+    for task in tasks:
+        module = simulator_module(task)
+        scenario = task.split("/", 1)[1]
+        sim = module.simulator_steps_per_second(scenario, seconds, seed)
+        wrapped = wrapped_steps_per_second(task, seconds, seed)
+        first = len(rows)
+        rows.append(
+            {
+                "env": task,
+                "measure": "simulator (direct, 1 env)",
+                "env_steps_per_s": sim,
+            }
+        )
+        rows.append(
+            {
+                "env": task,
+                "measure": "wrapped (RSPMultiAgentEnv, 1 env)",
+                "env_steps_per_s": wrapped,
+                "ratio_to_simulator": wrapped / sim,
+            }
+        )
+        if task.startswith("smax/"):
+            vm = module.simulator_steps_per_second(
+                scenario, seconds, seed, num_envs=SMAX_VMAP_ENVS
+            )
+            rows.append(
+                {
+                    "env": task,
+                    "measure": f"simulator (direct, vmap {SMAX_VMAP_ENVS} envs)",
+                    "env_steps_per_s": vm,
+                    "ratio_to_simulator": vm / sim,
+                }
+            )
+        for r in rows[first:]:
+            print(
+                f"[raw] {task:30s} {r['measure']:36s} "
+                f"{r['env_steps_per_s']:8.0f} env steps/s",
+                flush=True,
+            )
+    return pd.DataFrame(rows)
+
+
+#: Columns of the runs summary table (``summary.json`` keys).
+RUN_SUMMARY_COLS = [
+    "env_steps",
+    "win_rate",
+    "eval_win_rate",
+    "rsa_mean",
+    "eval_rsa_mean",
+    "episode_return_mean",
+    "eval_return_mean",
+    "env_steps_per_s",
+]
+#: Panels of the runs curves: (progress column, label).
+RUN_CURVES = (
+    ("win_rate", "win rate (train)"),
+    ("rsa_mean", "RSA (train, live agents)"),
+    ("episode_return_mean", "team return (train)"),
+)
+
+
+def summarize_runs(runs_dir: Path, name: str, title: str) -> pd.DataFrame:
+    """Tables and curves of every ``rsp-rllib train`` run below ``runs_dir``.
+
+    Reads each run's ``progress.parquet`` and ``summary.json`` (runs without a
+    summary, i.e. unfinished, are left out) and writes, next to ``runs_dir``:
+    ``<name>.csv`` (one row per run), ``<name>_progress.parquet`` (every
+    iteration), ``<name>.md`` (mean +- std over seeds) and ``<name>_curves.png``.
+
+    Returns:
+        The per-run summaries.
+    """
+    from rsp_rllib.report import load_runs, plot_curves, summary_table
+
+    dirs = sorted(p.parent for p in runs_dir.rglob("summary.json"))
+    if not dirs:
+        raise ValueError(f"No finished runs (summary.json) below {runs_dir}.")
+    summaries = pd.DataFrame(
+        [json.loads((d / "summary.json").read_text()) for d in dirs]
+    )
+    progress = load_runs(dirs)
+    out = runs_dir.parent
+    cols = [c for c in summaries.columns if c != "env_config"]
+    atomic_write_bytes(
+        out / f"{name}.csv", summaries[cols].to_csv(index=False).encode()
+    )
+    atomic_write_parquet(progress, out / f"{name}_progress.parquet")
+    table = summary_table(summaries, [c for c in RUN_SUMMARY_COLS if c in summaries])
+    text = f"## {title} (mean +- std over seeds)\n\n{_md(table)}\n"
+    atomic_write_bytes(out / f"{name}.md", text.encode())
+    plot_curves(
+        progress,
+        out / f"{name}_curves.png",
+        metrics=RUN_CURVES,
+        title=f"{title} (band: min..max over seeds)",
+    )
+    return summaries
+
+
+def _merge(path: Path, new: pd.DataFrame) -> pd.DataFrame:
+    """``new`` plus the rows of ``path`` (if any) for tasks not in ``new``."""
+    if not path.exists():
+        return new
+    old = pd.read_csv(path)
+    keep = old[~old["env"].isin(set(new["env"]))]
+    return pd.concat([keep, new], ignore_index=True)
+
+
+def _md(df: pd.DataFrame) -> str:
+    return df.to_markdown(index=False, floatfmt=".2f")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--tasks", nargs="+", default=[], help="registered task names")
+    p.add_argument(
+        "--summarize-runs",
+        metavar="DIR",
+        default=None,
+        help="only summarize the rsp-rllib train runs below DIR (tables, curves)",
+    )
+    p.add_argument("--name", default="smax_runs", help="file stem of --summarize-runs")
+    p.add_argument("--title", default="SMAX runs", help="title of --summarize-runs")
+    p.add_argument("--out", default="results/testbeds")
+    p.add_argument("--seconds", type=float, default=10.0, help="per raw measurement")
+    p.add_argument("--rounds", type=int, default=3, help="training rounds")
+    p.add_argument("--algos", default=",".join(DEFAULT_ALGOS))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--skip-raw", action="store_true")
+    p.add_argument("--skip-train", action="store_true")
+    args = p.parse_args(argv)
+    if args.summarize_runs is not None:
+        s = summarize_runs(Path(args.summarize_runs), args.name, args.title)
+        print(f"summarized {len(s)} runs")
+        return 0
+    if not args.tasks:
+        p.error("--tasks is required (or --summarize-runs DIR)")
+
+    from rsp_rllib.algorithms.registry import get_algorithm
+    from rsp_rllib.envs import get_task
+
+    for task in args.tasks:
+        get_task(task)  # A clear error for an unknown task, before any work.
+        simulator_module(task)
+    algos = [a for a in args.algos.split(",") if a]
+    for name in algos:
+        get_algorithm(name)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    import ray
+    import torch
+
+    torch.set_num_threads(1)
+    if not args.skip_raw:
+        raw = raw_throughput(args.tasks, args.seconds, args.seed)
+        raw = _merge(out / "raw_throughput.csv", raw)
+        atomic_write_bytes(out / "raw_throughput.csv", raw.to_csv(index=False).encode())
+    if not args.skip_train:
+        from rsp_rllib.bench import throughput
+
+        # Every algorithm stays built (idle actors) while one trains: declare
+        # enough logical CPUs. The machine has 2 real cores.
+        ray.init(num_cpus=2 + len(algos), include_dashboard=False, log_to_driver=False)
+        try:
+            tp = throughput(args.tasks, algos, (0,), args.rounds, seed=args.seed)
+        finally:
+            ray.shutdown()
+        tp = _merge(out / "train_throughput.csv", tp)
+        atomic_write_bytes(
+            out / "train_throughput.csv", tp.to_csv(index=False).encode()
+        )
+    meta = {
+        "written": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "ray": ray.__version__,
+        "args": vars(args),
+    }
+    md = [
+        "# Testbed throughput\n",
+        f"Last run:\n\n```\n{json.dumps(meta, indent=1)}\n```\n",
+    ]
+    if (out / "raw_throughput.csv").exists():
+        md.append(
+            "## Raw env steps/s, random valid actions (simulator vs wrapped)\n\n"
+            + _md(pd.read_csv(out / "raw_throughput.csv"))
+            + "\n"
+        )
+    if (out / "train_throughput.csv").exists():
+        md.append(
+            "## Training env steps/s (interleaved rounds, 0 remote env runners)\n\n"
+            + _md(pd.read_csv(out / "train_throughput.csv"))
+            + "\n"
+        )
+    text = "\n".join(md)
+    atomic_write_bytes(out / "throughput.md", text.encode())
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

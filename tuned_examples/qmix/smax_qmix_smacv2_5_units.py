@@ -1,0 +1,28 @@
+"""QMIX on smax/smacv2_5_units (JaxMARL SMAX, SMACv2-style 5 vs 5).
+
+Needs the `smax` extra: `make smax` or `pip install -e '.[smax]'` (README, Extras).
+
+How to run:
+    .venv/bin/python tuned_examples/qmix/smax_qmix_smacv2_5_units.py \
+        [--steps N] [--seed S]
+    The same run with progress.parquet / summary.json output (win rate, RSA):
+    .venv/bin/rsp-rllib train --algo qmix --env smax/smacv2_5_units \
+        --steps N --seed S --out OUT
+
+Results to expect (2-core CPU):
+    RESULTS
+"""
+
+from rsp_rllib.algorithms.qmix import QMIXConfig
+from rsp_rllib.tuned import run_tuned_example
+
+TASK = "smax/smacv2_5_units"
+
+config = QMIXConfig().task(TASK).sharing("shared", agent_id_onehot=True)
+
+# SMACv2's usual budget is 10M env steps; days on this machine, see above.
+stop = {"num_env_steps_sampled_lifetime": 2_000_000}
+success = None
+
+if __name__ == "__main__":
+    run_tuned_example(config, stop, success=success)
