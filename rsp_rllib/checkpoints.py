@@ -117,6 +117,10 @@ def checkpoint_config(checkpoint: str | os.PathLike) -> tuple[type, Any]:
         info = pickle.load(f)
     args, _ = info["ctor_args_and_kwargs"]
     config = args[0] if isinstance(args, (list, tuple)) and args else None
+    if isinstance(config, dict):  # Algorithm checkpoints store config.get_state().
+        from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+
+        config = AlgorithmConfig.from_state(config)
     return info["class"], config
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import ast
 import json
+import math
 import sys
 from typing import Any
 
@@ -30,14 +31,42 @@ def parse_env_config(pairs: list[str]) -> dict[str, Any]:
 
 
 def _nonneg_float(s: str) -> float:
-    v = float(s)
+    try:
+        v = float(s)
+    except ValueError:
+        v = float("nan")
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(
+            f"--beta must be a finite number >= 0, got {s}"
+        )
     if v < 0:
         raise argparse.ArgumentTypeError(f"--beta must be >= 0, got {s}")
     return v
 
 
+def _int_at_least(minimum: int, what: str):
+    """An argparse type: an integer >= ``minimum``, with a message naming ``what``."""
+
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            v = minimum - 1
+        if v < minimum:
+            raise argparse.ArgumentTypeError(
+                f"{what} must be an integer >= {minimum}, got {s}"
+            )
+        return v
+
+    parse.__name__ = what.lstrip("-").replace("-", "_")
+    return parse
+
+
 def _pos_int(s: str) -> int:
-    v = int(s)
+    try:
+        v = int(s)
+    except ValueError:
+        v = 0
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {s}")
     return v
@@ -59,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
         "ParallelEnv factory as package.module:factory",
     )
     t.add_argument("--steps", type=_pos_int, default=50_000, help="env steps")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
     t.add_argument(
         "--out", default=None, help="output dir (progress.parquet, summary.json)"
     )
@@ -76,7 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="keyword arguments for the task's factory",
     )
-    t.add_argument("--num-env-runners", type=int, default=0)
+    t.add_argument(
+        "--num-env-runners", type=_int_at_least(0, "--num-env-runners"), default=0
+    )
     t.add_argument("--num-envs-per-env-runner", type=_pos_int, default=None)
     t.add_argument(
         "--eval-every",

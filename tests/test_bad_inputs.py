@@ -6,8 +6,10 @@ import pytest
 from pettingzoo import ParallelEnv
 
 from rsp_rllib import IndividualPolicyModule, MAPPOConfig, RSPOptions
+from rsp_rllib.checkpoints import IncompatibleCheckpointError, restore_algorithm
 from rsp_rllib.cli import main
-from rsp_rllib.envs import UnknownTaskError
+from rsp_rllib.envs import RSPMultiAgentEnv, UnknownTaskError
+from rsp_rllib.envs.faults import make_faulty_env
 
 
 class NoStateEnv(ParallelEnv):
@@ -36,6 +38,23 @@ class NoStateEnv(ParallelEnv):
 
 def no_state_env(env_config):
     return NoStateEnv()
+
+
+class BoxActionEnv(NoStateEnv):
+    """A PettingZoo env with a continuous (Box) action space."""
+
+    def action_space(self, agent):
+        return gym.spaces.Box(-1, 1, (2,), np.float32)
+
+
+def box_action_env(env_config):
+    return BoxActionEnv()
+
+
+def _qmix():
+    from rsp_rllib.algorithms.qmix import QMIXConfig
+
+    return QMIXConfig()
 
 
 CASES = [
@@ -138,6 +157,129 @@ CASES = [
         (TypeError, ValueError),
         "n_agnets",
     ),
+    (
+        "tau nan",
+        lambda: MAPPOConfig().rsp(tau=float("nan")),
+        ValueError,
+        "tau must be a finite number or None, got nan",
+    ),
+    (
+        "tau not a number",
+        lambda: MAPPOConfig().rsp(tau="median"),
+        ValueError,
+        "tau must be a finite number or None, got 'median'",
+    ),
+    (
+        "gamma < 0",
+        lambda: MAPPOConfig().rsp(gamma=-1.0),
+        ValueError,
+        r"gamma \(smooth-step width\) must be > 0, got -1.0",
+    ),
+    (
+        "tau_window 0",
+        lambda: MAPPOConfig().rsp(tau_window=0),
+        ValueError,
+        "tau_window must be an int >= 1, got 0",
+    ),
+    (
+        "gate_hidden negative",
+        lambda: MAPPOConfig().rsp(gate_hidden=[-4]),
+        ValueError,
+        r"gate_hidden must be positive widths, got \[-4\]",
+    ),
+    (
+        "qmix beta < 0",
+        lambda: _qmix().rsp(beta=-1.0),
+        ValueError,
+        "beta must be >= 0, got -1.0",
+    ),
+    (
+        "qmix unknown gate",
+        lambda: _qmix().rsp(gate="hard"),
+        ValueError,
+        "gate must be one of .* got 'hard'",
+    ),
+    (
+        "qmix gamma (discount) > 1",
+        lambda: _qmix().task("builtin/same_action").training(gamma=1.5).validate(),
+        ValueError,
+        r"gamma must be a number in \[0.0, 1.0\], got 1.5",
+    ),
+    (
+        "qmix unknown task",
+        lambda: _qmix().task("builtin/same_actoin"),
+        UnknownTaskError,
+        "'builtin/same_actoin'",
+    ),
+    (
+        "qmix agent count mismatch",
+        lambda: (
+            _qmix()
+            .task("builtin/same_action")
+            .sharing(agent_ids=["agent_0", "agent_1", "agent_2", "agent_3"])
+            .validate()
+        ),
+        ValueError,
+        r"n_agents=4\) do not match the env's possible_agents",
+    ),
+    (
+        "qmix mixer without global state",
+        lambda: (
+            _qmix()
+            .task("tests.algorithms.qmix.toy_envs:masked_env", {"with_state": False})
+            .validate()
+        ),
+        ValueError,
+        "no working state.*QMIX mixer",
+    ),
+    (
+        "qmix checkpoint_replay not a bool",
+        lambda: (
+            _qmix()
+            .task("builtin/same_action")
+            .training(checkpoint_replay="yes")
+            .validate()
+        ),
+        ValueError,
+        "checkpoint_replay must be True or False, got 'yes'",
+    ),
+    (
+        "action space not discrete",
+        lambda: (
+            MAPPOConfig()
+            .sharing(centralized_critic=False)
+            .task(f"{__name__}:box_action_env")
+            .validate()
+        ),
+        ValueError,
+        "needs Discrete action spaces, but agent 'a' .* has Box",
+    ),
+    (
+        "unknown nonfinite mode",
+        lambda: MAPPOConfig().task("builtin/same_action", nonfinite="ignore"),
+        ValueError,
+        r"nonfinite must be one of \('raise', 'clip'\), got 'ignore'",
+    ),
+    (
+        "clip_value not > 0",
+        lambda: RSPMultiAgentEnv(
+            {"env": "builtin/same_action", "nonfinite": "clip", "clip_value": 0}
+        ),
+        ValueError,
+        "'clip_value' must be a finite number > 0, got 0",
+    ),
+    (
+        "faulty env probability",
+        lambda: make_faulty_env({"raise_prob": 1.5}),
+        ValueError,
+        r"raise_prob must be a probability in \[0, 1\], got 1.5",
+    ),
+    (
+        "not a checkpoint folder",
+        lambda: restore_algorithm("no/such/checkpoint"),
+        FileNotFoundError,
+        "'no/such/checkpoint' is not an RLlib checkpoint folder",
+    ),
 ]
 
 
@@ -183,11 +325,17 @@ CLI_CASES = [
         ],
         "--eval-every must be >= 0, got -5",
     ),
+    (
+        ["train", "--algo", "mappo", "--env", "no_such_pkg_x.envs:make"],
+        "no_such_pkg_x",
+    ),
 ]
 
 
 @pytest.mark.parametrize(
-    "argv,message", CLI_CASES, ids=["algo", "task", "env-config", "eval-every"]
+    "argv,message",
+    CLI_CASES,
+    ids=["algo", "task", "env-config", "eval-every", "import-path"],
 )
 def test_cli_bad_names_exit_2_with_message(argv, message, capsys):
     assert main(argv) == 2
@@ -200,6 +348,12 @@ def test_cli_bad_names_exit_2_with_message(argv, message, capsys):
         (["--beta", "-1"], "--beta must be >= 0, got -1"),
         (["--steps", "0"], "expected an integer >= 1, got 0"),
         (["--eval-every", "x"], "invalid int value"),
+        (["--beta", "nan"], "--beta must be a finite number >= 0, got nan"),
+        (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+        (["--num-env-runners", "-1"], "--num-env-runners must be an integer >= 0"),
+        (["--num-envs-per-env-runner", "0"], "expected an integer >= 1, got 0"),
+        (["--trunk", "lstm"], "invalid choice: 'lstm'"),
+        (["--steps", "1e5"], "expected an integer >= 1, got 1e5"),
     ],
 )
 def test_cli_bad_numbers(argv, message, capsys):
@@ -221,3 +375,55 @@ def test_beta_on_a_non_rsp_variant_is_refused():
             out=None,
             beta=0.1,
         )
+
+
+@pytest.fixture(scope="module")
+def mappo_rsp_checkpoint(tmp_path_factory, ray_start):
+    """A checkpoint of an untrained MAPPO-RSP on builtin/same_action (3 agents)."""
+    path = tmp_path_factory.mktemp("ckpt") / "mappo_rsp"
+    algo = MAPPOConfig().task("builtin/same_action").rsp().build_algo()
+    try:
+        algo.save_to_path(path)
+    finally:
+        algo.stop()
+    return path
+
+
+CHECKPOINT_CASES = [
+    ("other algorithm", lambda: _qmix().task("builtin/same_action").rsp(), "algorithm"),
+    ("no RSP", lambda: MAPPOConfig().task("builtin/same_action"), "module_class"),
+    (
+        "agent count (env and module)",
+        lambda: MAPPOConfig().task("builtin/same_action", {"n_agents": 4}).rsp(),
+        "agent_ids: checkpoint",
+    ),
+    (
+        "hidden sizes",
+        lambda: MAPPOConfig().task("builtin/same_action").rsp().network(hidden=[32]),
+        "model_config",
+    ),
+    (
+        "other task",
+        lambda: MAPPOConfig().task("builtin/distinct_roles").rsp(),
+        "task_name: checkpoint 'builtin/same_action', config 'builtin/distinct_roles'",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "what,make,match", CHECKPOINT_CASES, ids=[c[0] for c in CHECKPOINT_CASES]
+)
+def test_checkpoint_from_an_incompatible_config(
+    mappo_rsp_checkpoint, what, make, match
+):
+    with pytest.raises(IncompatibleCheckpointError, match=match):
+        restore_algorithm(mappo_rsp_checkpoint, make())
+
+
+def test_checkpoint_with_a_compatible_config_restores(mappo_rsp_checkpoint):
+    config = MAPPOConfig().task("builtin/same_action").rsp().training(lr=1e-4)
+    algo = restore_algorithm(mappo_rsp_checkpoint, config)
+    try:
+        assert algo.config.lr == 1e-4
+    finally:
+        algo.stop()
