@@ -108,6 +108,33 @@ class MARLConfigMixin:
         self.sharing_mode = "rsp"
         return self
 
+    def _set_sharing(
+        self,
+        mode: Any,
+        modes: tuple[str, ...],
+        agent_id_onehot: Any,
+        agent_ids: Any,
+    ) -> None:
+        """The part of ``sharing()`` common to every base algorithm: the mode (one
+        of ``modes``; "rsp" keeps or creates the RSP options, any other drops them),
+        the shared network's agent-ID one-hot and the agent order. NotProvided
+        leaves a setting as it is."""
+        if mode is not NotProvided:
+            if mode not in modes:
+                raise ValueError(
+                    f"{type(self).__name__}: sharing mode must be one of {modes}, "
+                    f"got {mode!r}"
+                )
+            if mode == "rsp" and self.rsp_options is None:
+                self._rsp_update()
+            if mode != "rsp":
+                self._rsp_disable()
+            self.sharing_mode = mode
+        if agent_id_onehot is not NotProvided:
+            self.agent_id_onehot = bool(agent_id_onehot)
+        if agent_ids is not NotProvided:
+            self.agent_ids = list(agent_ids)
+
     def _rsp_update(self, **given: Any) -> None:
         given = {k: v for k, v in given.items() if v is not NotProvided}
         options = (self.rsp_options or RSPOptions()).replace(**given)

@@ -100,24 +100,11 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
                 the agent's own observation (IPPO-style).
             agent_ids: Ordered agent ids; default: the env's ``possible_agents``.
         """
-        if mode is not NotProvided:
-            if mode not in SHARING_MODES:
-                raise ValueError(
-                    f"sharing mode must be one of {SHARING_MODES}, got {mode!r}"
-                )
-            if mode == "rsp" and self.rsp_options is None:
-                self._rsp_update()
-            if mode != "rsp":
-                self._rsp_disable()
-            self.sharing_mode = mode
-        if agent_id_onehot is not NotProvided:
-            self.agent_id_onehot = bool(agent_id_onehot)
+        self._set_sharing(mode, SHARING_MODES, agent_id_onehot, agent_ids)
         if centralized_critic is not NotProvided:
             self.centralized_critic = bool(centralized_critic)
             if self.task_name is not None:
                 self.env_config = self._wrapper_config()
-        if agent_ids is not NotProvided:
-            self.agent_ids = list(agent_ids)
         return self
 
     def network(

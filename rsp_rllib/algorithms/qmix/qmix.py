@@ -224,20 +224,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 (pymarl2's default; False for the "no ID" baseline).
             agent_ids: Ordered agent ids; default: the env's ``possible_agents``.
         """
-        if mode is not NotProvided:
-            if mode not in SHARING_MODES:
-                raise ValueError(
-                    f"QMIX sharing mode must be one of {SHARING_MODES}, got {mode!r}"
-                )
-            if mode == "rsp" and self.rsp_options is None:
-                self._rsp_update()
-            if mode != "rsp":
-                self._rsp_disable()
-            self.sharing_mode = mode
-        if agent_id_onehot is not NotProvided:
-            self.agent_id_onehot = bool(agent_id_onehot)
-        if agent_ids is not NotProvided:
-            self.agent_ids = list(agent_ids)
+        self._set_sharing(mode, SHARING_MODES, agent_id_onehot, agent_ids)
         return self
 
     # -- validation -------------------------------------------------------------
