@@ -57,6 +57,10 @@ _ALL = "__all__"
 
 logger = logging.getLogger(__name__)
 
+#: Sum over all axes (``np.add.reduce(x, None)``: what ``np.sum`` ends in, minus
+#: its Python-level overhead; this is on the per-step hot path).
+_SUM = np.add.reduce
+
 
 class RSPMultiAgentEnv(MultiAgentEnv):
     """RLlib multi-agent env over a registered task or a PettingZoo factory.
@@ -285,15 +289,24 @@ class RSPMultiAgentEnv(MultiAgentEnv):
     def _wrap_obs(self, raw_obs: dict[str, Any]) -> dict[str, dict[str, Any]]:
         """``_dict_obs`` plus the non-finite check (or clip) of every agent's data."""
         obs = self._dict_obs(raw_obs)
+        if not obs:
+            return obs
+        first = next(iter(obs.values()))
+        state = first.get(STATE_KEY)
+        # Hot path: the sum is finite iff every value is (barring an overflow of
+        # huge finite values, which the exact check below then clears).
+        total = sum(_SUM(d[OBS_KEY], None) for d in obs.values())
+        if state is not None:
+            total += _SUM(state, None)
+        if math.isfinite(total):
+            return obs
         for agent, d in obs.items():
             if not np.isfinite(d[OBS_KEY]).all():
                 d[OBS_KEY] = self._nonfinite(d[OBS_KEY], agent, "observation")
-        if obs and STATE_KEY in next(iter(obs.values())):
-            state = next(iter(obs.values()))[STATE_KEY]
-            if not np.isfinite(state).all():
-                fixed = self._nonfinite(state, next(iter(obs)), "global state")
-                for d in obs.values():
-                    d[STATE_KEY] = fixed
+        if state is not None and not np.isfinite(state).all():
+            fixed = self._nonfinite(state, next(iter(obs)), "global state")
+            for d in obs.values():
+                d[STATE_KEY] = fixed
         return obs
 
     def _nonfinite(self, value: Any, agent: str, what: str) -> Any:
