@@ -131,11 +131,11 @@ def trial_rows(result: Any) -> list[dict[str, Any]]:
     the first one that reaches the budget (an iteration re-run on restoring a
     finished trial) are dropped.
     """
+    df = result.metrics_dataframe
+    if df is None or df.empty or not result.config:
+        return []  # A trial that never reported (pending when interrupted).
     config = result.config
     sweep = config[SWEEP_KEY]
-    df = result.metrics_dataframe
-    if df is None or df.empty:
-        return []
     df = df.drop_duplicates("training_iteration", keep="last")
     df = df.sort_values("training_iteration")
     variant = get_algorithm(sweep["algo"])

@@ -316,9 +316,24 @@ def run_sweep(
                     verbose=1,
                 ),
             )
-        grids.append(tuner.fit())
+        grid = tuner.fit()
+        grids.append(grid)
         if on_experiment_done is not None:
             on_experiment_done(plan, grids)
+        expected = len(exp.runs) * len(plan.tasks) * len(plan.seeds)
+        ended = sum(
+            1
+            for r in grid
+            if r.error is not None or (r.metrics or {}).get(STEPS_KEY, 0) >= plan.budget
+        )
+        if ended < expected:
+            # Interrupted (e.g. Ctrl-C: Tune saved its state and returned).
+            print(
+                f"[sweep] {exp.name}: {expected - ended} of {expected} trials did not "
+                "finish; stopping here (rerun with --resume to continue)",
+                flush=True,
+            )
+            break
     return grids
 
 

@@ -4,6 +4,7 @@ import math
 
 import pandas as pd
 import pytest
+from ray.tune import Result
 
 from rsp_rllib.sweeps.results import (
     COLUMNS,
@@ -11,6 +12,7 @@ from rsp_rllib.sweeps.results import (
     _regroup,
     partition_path,
     read_results,
+    trial_rows,
     write_results,
 )
 from rsp_rllib.train import flatten_result
@@ -120,3 +122,15 @@ def test_nan_is_missing_not_zero(tmp_path):
     write_results(df, str(tmp_path), "s")
     back = read_results(str(tmp_path))
     assert math.isnan(back["eval_win_rate"].iloc[0])
+
+
+def test_a_trial_that_never_reported_has_no_rows(tmp_path):
+    # What Tune's ResultGrid holds for a trial still pending when interrupted.
+    pending = Result(
+        metrics={},
+        checkpoint=None,
+        error=None,
+        path=str(tmp_path),
+        metrics_dataframe=None,
+    )
+    assert trial_rows(pending) == []
