@@ -173,13 +173,59 @@ RUN_CURVES = (
 )
 
 
-def summarize_runs(runs_dir: Path, name: str, title: str) -> pd.DataFrame:
+#: Iterations averaged for the train metrics of ``summarize_runs(at_steps=...)``.
+LAST_ITERATIONS = 5
+
+
+def _summary_at(progress: pd.DataFrame, at_steps: int) -> dict:
+    """One run's summary from its progress rows with ``env_steps <= at_steps``.
+
+    Train metrics: the mean over the last :data:`LAST_ITERATIONS` iterations; eval
+    metrics: the last greedy evaluation within the budget.
+    """
+    rows = progress[progress["env_steps"] <= at_steps].sort_values("iteration")
+    if rows.empty:
+        raise ValueError(f"A run has no iteration within {at_steps} env steps.")
+    last = rows.tail(LAST_ITERATIONS)
+    first = rows.iloc[0]
+    out = {
+        "env": first["env"],
+        "algo": first["algo"],
+        "seed": first["seed"],
+        "env_steps": float(rows["env_steps"].iloc[-1]),
+        "win_rate": last["win_rate"].mean(),
+        "rsa_mean": last["rsa_mean"].mean(),
+        "episode_return_mean": last["episode_return_mean"].mean(),
+        "env_steps_per_s": rows["iter_env_steps_per_s"].mean(),
+    }
+    evals = rows.dropna(subset=["eval_win_rate"])
+    if not evals.empty:
+        e = evals.iloc[-1]
+        out.update(
+            eval_win_rate=e["eval_win_rate"],
+            eval_rsa_mean=e["eval_rsa_mean"],
+            eval_return_mean=e["eval_episode_return_mean"],
+        )
+    return out
+
+
+def summarize_runs(
+    runs_dir: Path, name: str, title: str, at_steps: int | None = None
+) -> pd.DataFrame:
     """Tables and curves of every ``rsp-rllib train`` run below ``runs_dir``.
 
     Reads each run's ``progress.parquet`` and ``summary.json`` (runs without a
     summary, i.e. unfinished, are left out) and writes, next to ``runs_dir``:
     ``<name>.csv`` (one row per run), ``<name>_progress.parquet`` (every
     iteration), ``<name>.md`` (mean +- std over seeds) and ``<name>_curves.png``.
+
+    Args:
+        runs_dir: Folder searched (recursively) for runs.
+        name: File stem of the outputs.
+        title: Title of the table and the figure.
+        at_steps: Compare runs at this common budget: progress rows beyond it are
+            dropped and each run's summary is computed from the rest (see
+            :func:`_summary_at`) instead of read from ``summary.json``.
 
     Returns:
         The per-run summaries.
@@ -189,10 +235,17 @@ def summarize_runs(runs_dir: Path, name: str, title: str) -> pd.DataFrame:
     dirs = sorted(p.parent for p in runs_dir.rglob("summary.json"))
     if not dirs:
         raise ValueError(f"No finished runs (summary.json) below {runs_dir}.")
-    summaries = pd.DataFrame(
-        [json.loads((d / "summary.json").read_text()) for d in dirs]
-    )
     progress = load_runs(dirs)
+    if at_steps is None:
+        summaries = pd.DataFrame(
+            [json.loads((d / "summary.json").read_text()) for d in dirs]
+        )
+    else:
+        progress = progress[progress["env_steps"] <= at_steps]
+        summaries = pd.DataFrame(
+            [_summary_at(g, at_steps) for _, g in progress.groupby(["algo", "seed"])]
+        )
+        title = f"{title} at {at_steps} env steps"
     out = runs_dir.parent
     cols = [c for c in summaries.columns if c != "env_config"]
     atomic_write_bytes(
@@ -237,6 +290,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--name", default="smax_runs", help="file stem of --summarize-runs")
     p.add_argument("--title", default="SMAX runs", help="title of --summarize-runs")
+    p.add_argument(
+        "--at-steps",
+        type=int,
+        default=None,
+        help="--summarize-runs: compare the runs at this common env-step budget",
+    )
     p.add_argument("--out", default="results/testbeds")
     p.add_argument("--seconds", type=float, default=10.0, help="per raw measurement")
     p.add_argument("--rounds", type=int, default=3, help="training rounds")
@@ -246,7 +305,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-train", action="store_true")
     args = p.parse_args(argv)
     if args.summarize_runs is not None:
-        s = summarize_runs(Path(args.summarize_runs), args.name, args.title)
+        s = summarize_runs(
+            Path(args.summarize_runs), args.name, args.title, args.at_steps
+        )
         print(f"summarized {len(s)} runs")
         return 0
     if not args.tasks:

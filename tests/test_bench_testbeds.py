@@ -51,6 +51,10 @@ def _fake_run(root, algo: str, seed: int, finished: bool = True) -> None:
             "win_rate": [0.0, 0.5 + seed / 10],
             "rsa_mean": [0.6, 0.7],
             "episode_return_mean": [0.1, 0.4],
+            "iter_env_steps_per_s": [50.0, 70.0],
+            "eval_win_rate": [float("nan"), 1.0],
+            "eval_rsa_mean": [float("nan"), 0.9],
+            "eval_episode_return_mean": [float("nan"), 1.5],
         }
     )
     prog.to_parquet(d / "progress.parquet", index=False)
@@ -83,3 +87,18 @@ def test_summarize_runs_writes_tables_and_curves(tmp_path):
     assert len(pd.read_csv(out / "t.csv")) == 2
     with pytest.raises(ValueError, match="No finished runs"):
         bt.summarize_runs(tmp_path / "empty", "t", "x")
+
+
+def test_summarize_runs_at_a_common_budget(tmp_path):
+    runs = tmp_path / "smax_runs" / "runs"
+    for seed in (0, 1):
+        _fake_run(runs, "qmix", seed)
+    full = bt.summarize_runs(runs, "t", "Test runs", at_steps=200)
+    assert full["win_rate"].tolist() == pytest.approx([0.25, 0.3])  # Mean of 2 its.
+    assert full["eval_win_rate"].tolist() == [1.0, 1.0]
+    assert full["env_steps_per_s"].tolist() == [60.0, 60.0]
+    early = bt.summarize_runs(runs, "t", "Test runs", at_steps=150)
+    assert early["env_steps"].tolist() == [100.0, 100.0]
+    assert early["win_rate"].tolist() == [0.0, 0.0]
+    assert "eval_win_rate" not in early  # No evaluation within 150 steps.
+    assert "at 150 env steps" in (tmp_path / "smax_runs" / "t.md").read_text()
