@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from rsp_rllib.train import atomic_write_bytes
+from rsp_rllib.sweeps.storage import write_bytes
 
 #: Colour per variant (registry names), so a variant looks the same everywhere.
 VARIANT_COLORS = {
@@ -102,7 +102,7 @@ def _seed_stats(g: pd.DataFrame, col: str) -> pd.DataFrame:
 def _save(fig, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    atomic_write_bytes(path, buf.getvalue())
+    write_bytes(str(path), buf.getvalue())
     return path
 
 
@@ -280,7 +280,7 @@ def write_report(df: pd.DataFrame, out_dir: str | Path) -> list[Path]:
         ]
         table, metrics = final_table(sdf)
         table_md = table.to_markdown()
-        atomic_write_bytes(out / f"{sweep}_final.md", (table_md + "\n").encode())
+        write_bytes(str(out / f"{sweep}_final.md"), (table_md + "\n").encode())
         files.append(out / f"{sweep}_final.md")
         md += [
             "Final greedy test metric (32 episodes) per run and task, mean +- std "
@@ -296,7 +296,7 @@ def write_report(df: pd.DataFrame, out_dir: str | Path) -> list[Path]:
             beta = plot_beta(sdf, out / f"{sweep}_beta.png", title)
             files.append(beta)
             md += [f"![{sweep} beta]({beta.name})", ""]
-    atomic_write_bytes(out / "report.md", "\n".join(md).encode())
+    write_bytes(str(out / "report.md"), "\n".join(md).encode())
     files.append(out / "report.md")
     return files
 

@@ -52,6 +52,12 @@ def read_text(path: str) -> str:
         return f.read().decode()
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def write_bytes(path: str, data: bytes) -> None:
     """Writes ``data`` to ``path`` atomically."""
     if not is_uri(path):
@@ -59,6 +65,9 @@ def write_bytes(path: str, data: bytes) -> None:
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
         try:
+            # mkstemp makes the file private (0600); results are for everyone
+            # the umask allows, like any other file.
+            os.chmod(tmp, 0o666 & ~_umask())
             with os.fdopen(fd, "wb") as f:
                 f.write(data)
                 f.flush()

@@ -31,3 +31,5 @@ def test_text_and_results_round_trip(tmp_path, uri):
     # Nothing but the data file (no temp files left behind).
     files = [p for p in (tmp_path / "res").rglob("*") if p.is_file()]
     assert [p.name for p in files] == ["data.parquet"]
+    if not uri:  # Readable as the umask allows (not mkstemp's private 0600).
+        assert files[0].stat().st_mode & 0o044 == 0o044
