@@ -125,6 +125,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         self.episodes_per_update = 4
         self.target_update_interval = 200
         self.team_reward = "mean"
+        self.time_limit_terminal = False
         self.checkpoint_replay = True
         # Agent-network settings (``.sharing()`` / ``.rsp()``).
         self.sharing_mode = "shared"
@@ -156,6 +157,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         episodes_per_update: float = NotProvided,
         target_update_interval: int = NotProvided,
         team_reward: str = NotProvided,
+        time_limit_terminal: bool = NotProvided,
         checkpoint_replay: bool = NotProvided,
         **kwargs: Any,
     ) -> QMIXConfig:
@@ -179,6 +181,11 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 fractional: 0.5 = two updates per episode).
             target_update_interval: Episodes between target-network copies.
             team_reward: "mean" or "sum" over agents of their rewards.
+            time_limit_terminal: Treat an episode cut by the env's time limit
+                (truncated) as terminal: no bootstrap from its last state. Default
+                False (bootstrap, as pymarl / EPyMARL). For tasks whose observation
+                and state carry no time, the bootstrapped values drift towards the
+                infinite-horizon value; see results/qmix/mpe_diagnosis.md.
             checkpoint_replay: Save the replay buffer's contents in checkpoints
                 (default True; False keeps checkpoints small, and a restored run
                 refills the buffer before it trains again).
@@ -198,6 +205,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             "episodes_per_update": episodes_per_update,
             "target_update_interval": target_update_interval,
             "team_reward": team_reward,
+            "time_limit_terminal": time_limit_terminal,
             "checkpoint_replay": checkpoint_replay,
         }
         for key, value in given.items():
@@ -267,6 +275,11 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             raise ValueError(
                 f"episodes_per_update must be a number > 0, got "
                 f"{self.episodes_per_update!r}"
+            )
+        if not isinstance(self.time_limit_terminal, bool):
+            raise ValueError(
+                "time_limit_terminal must be True or False, got "
+                f"{self.time_limit_terminal!r}"
             )
         if self.team_reward not in TEAM_REWARDS:
             raise ValueError(
@@ -429,7 +442,8 @@ class QMIX(Algorithm):
         for _ in range(n_updates):
             with self.metrics.log_time((TIMERS, REPLAY_BUFFER_SAMPLE_TIMER)):
                 batch = build_train_batch(
-                    self.replay.sample(config.train_batch_episodes)
+                    self.replay.sample(config.train_batch_episodes),
+                    time_limit_terminal=config.time_limit_terminal,
                 )
             with self.metrics.log_time((TIMERS, LEARNER_UPDATE_TIMER)):
                 learner_results = self.learner_group.update(

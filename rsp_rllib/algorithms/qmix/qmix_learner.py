@@ -26,8 +26,13 @@ from rsp_rllib.algorithms.qmix import replay as R
 _STATE_KEY = "qmix_learner"
 
 
-def build_train_batch(sample: dict[str, np.ndarray]) -> MultiAgentBatch:
+def build_train_batch(
+    sample: dict[str, np.ndarray], *, time_limit_terminal: bool = False
+) -> MultiAgentBatch:
     """The learner's joint train batch from ``EpisodeReplayBuffer.sample()``.
+
+    With ``time_limit_terminal`` the last step of every episode counts as terminal
+    (truncated ones too: no bootstrap from their final state).
 
     One row per episode under the agent module id (see ``rsp_rllib.constants``):
     ``Columns.OBS`` ``{OBS_KEY: [B, T+1, n, L], ACTION_MASK_KEY: [B, T+1, n, A]}``,
@@ -35,11 +40,16 @@ def build_train_batch(sample: dict[str, np.ndarray]) -> MultiAgentBatch:
     ``Columns.REWARDS`` ``[B, T]``, ``Columns.TERMINATEDS`` ``[B, T]``,
     ``Columns.LOSS_MASK`` ``[B, T]`` and ``rsp_obs_similarity`` ``[B, T+1]``.
     """
+    terminated = sample[R.TERMINATED]
+    if time_limit_terminal:
+        terminated = terminated.copy()
+        lengths = sample[R.LENGTHS]
+        terminated[np.arange(lengths.shape[0]), lengths - 1] = 1.0
     data: dict[str, Any] = {
         Columns.OBS: {C.OBS_KEY: sample[R.OBS], C.ACTION_MASK_KEY: sample[R.AVAIL]},
         Columns.ACTIONS: sample[R.ACTIONS],
         Columns.REWARDS: sample[R.REWARD],
-        Columns.TERMINATEDS: sample[R.TERMINATED],
+        Columns.TERMINATEDS: terminated,
         Columns.LOSS_MASK: sample[R.FILLED],
         C.OBS_SIMILARITY: sample[R.OBS_SIM],
     }

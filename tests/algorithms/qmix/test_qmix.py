@@ -60,6 +60,7 @@ def test_mixer_must_be_a_mixer_class():
         ({"td_lambda": 1.5}, r"td_lambda must be a number in \[0.0, 1.0\]"),
         ({"episodes_per_update": 0}, "episodes_per_update must be a number > 0"),
         ({"team_reward": "max"}, "team_reward must be one of"),
+        ({"time_limit_terminal": "yes"}, "time_limit_terminal must be True or False"),
     ],
 )
 def test_invalid_training_settings(training, match):

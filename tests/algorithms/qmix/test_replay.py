@@ -46,6 +46,25 @@ def test_padding_mask_final_obs_and_termination_flags():
     assert (batch[R.REWARD][short, 3:] == 0).all()
 
 
+@pytest.mark.parametrize("time_limit_terminal", [False, True])
+def test_train_batch_time_limit_terminal(time_limit_terminal):
+    from ray.rllib.core.columns import Columns
+
+    from rsp_rllib.algorithms.qmix import build_train_batch
+
+    buf = EpisodeReplayBuffer(10, seed=0)
+    buf.add([episode(3, terminated=True), episode(5)])
+    sample = buf.sample(2)
+    before = sample[R.TERMINATED].copy()
+    batch = build_train_batch(sample, time_limit_terminal=time_limit_terminal)
+    term = batch.policy_batches[C.SHARED_MODULE_ID][Columns.TERMINATEDS]
+    short, long_ = np.argsort(sample[R.LENGTHS])
+    np.testing.assert_array_equal(term[short], [0, 0, 1, 0, 0])
+    expected_long = [0, 0, 0, 0, 1] if time_limit_terminal else [0, 0, 0, 0, 0]
+    np.testing.assert_array_equal(term[long_], expected_long)
+    np.testing.assert_array_equal(sample[R.TERMINATED], before)  # Not modified.
+
+
 def test_team_reward_sum_and_obs_similarity():
     buf = EpisodeReplayBuffer(4, team_reward="sum")
     ep = episode(2)
