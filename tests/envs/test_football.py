@@ -240,6 +240,7 @@ def _fingerprint(task: str) -> str:
     return f"{np.concatenate(acc).astype(np.float64).sum().hex()} {len(acc)}"
 
 
+@pytest.mark.slow  # A second process importing Ray and gfootball (~20 s).
 def test_seeded_episode_is_reproducible_across_processes(gfootball):
     child = (
         "import sys; from tests.envs.test_football import _fingerprint; "
