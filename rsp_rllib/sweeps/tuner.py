@@ -312,6 +312,9 @@ def run_sweep(
                         parameter_columns=PARAMETER_COLUMNS,
                         max_report_frequency=int(report_every_s),
                         max_column_length=40,
+                        # Explicit: its default depends on Tune's process-wide
+                        # verbosity, which any earlier Tune run may have lowered.
+                        print_intermediate_tables=True,
                     ),
                     verbose=1,
                 ),

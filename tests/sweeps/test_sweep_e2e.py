@@ -1,12 +1,16 @@
 """`rsp-rllib sweep` then `rsp-rllib report`, end to end on a tiny real sweep."""
 
 import pandas as pd
+from ray.tune.utils.log import set_verbosity
 
 from rsp_rllib.cli import main
 from rsp_rllib.sweeps.results import read_results
 
 
 def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):
+    # Tune's verbosity is process-wide; an earlier Tune run (verbose=1) leaves it
+    # low, which must not hide the sweep's progress table.
+    set_verbosity(1)
     storage = tmp_path / "storage"
     argv = [
         "sweep",
