@@ -10,7 +10,9 @@ How to run:
         --steps N --seed S --out OUT
 
 Results to expect (2-core CPU):
-    RESULTS
+    2 seeds x 25k env steps (2-4 min each on the shared machine): team return 0.42
+    (random valid play 0.24, maximum 2), greedy win rate 0.08 +- 0.02, train RSA 0.61,
+    greedy RSA 0.67, gate ~0.50. results/testbeds/smax.md has the table and curves.
 """
 
 from rsp_rllib import MAPPOConfig

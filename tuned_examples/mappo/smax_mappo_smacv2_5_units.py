@@ -10,7 +10,9 @@ How to run:
         --steps N --seed S --out OUT
 
 Results to expect (2-core CPU):
-    RESULTS
+    2 seeds x 25k env steps (2-3 min each on the shared machine): team return 0.44
+    (random valid play 0.24, maximum 2), greedy win rate 0.06 +- 0.03, train RSA 0.60,
+    greedy RSA 0.71. results/testbeds/smax.md has the table and curves.
 """
 
 from rsp_rllib import MAPPOConfig

@@ -10,7 +10,9 @@ How to run:
         --steps N --seed S --out OUT
 
 Results to expect (2-core CPU):
-    RESULTS
+    2 seeds x 25k env steps (8-13 min each on the shared machine): still random play
+    (epsilon ~0.75 at 25k: pymarl2 anneals over 100k); team return 0.25, win rate 0,
+    train RSA 0.63, gate ~0.51. results/testbeds/smax.md has the table and curves.
 """
 
 from rsp_rllib.algorithms.qmix import QMIXConfig
