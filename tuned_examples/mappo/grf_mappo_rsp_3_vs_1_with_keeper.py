@@ -5,13 +5,16 @@ Needs the `football` extra: `make football` (see the README, Extras).
 How to run:
     .venv/bin/python tuned_examples/mappo/grf_mappo_rsp_3_vs_1_with_keeper.py \
         [--steps N] [--seed S]
-    (add --as-test to fail unless the expected greedy win rate is reached)
+    (--as-test has no threshold to check yet: success is None)
     The same run with progress.parquet / summary.json output:
     .venv/bin/rsp-rllib train --algo mappo-rsp --env grf/academy_3_vs_1_with_keeper \
         --env-config checkpoint_reward=True --steps N --seed S --out OUT
 
-Results to expect (2-core CPU):
-    RESULTS
+Results to expect (2-core CPU shared with other jobs):
+    measured only with --steps 25000 (7-22 min per run; results/testbeds/
+    grf_summary.md): greedy win rate 0.0 (no goal in 32 greedy episodes), train RSA
+    ~0.39 (the uniform-random level), greedy RSA 0.33-0.67. The default budget below
+    (pymarl2's) has not been run here: about 10-20 hours per run.
 """
 
 from rsp_rllib import MAPPOConfig
