@@ -28,7 +28,7 @@ from pathlib import Path
 import pandas as pd
 
 from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
-from rsp_rllib.train import atomic_write_bytes, atomic_write_parquet
+from rsp_rllib.files import atomic_write_bytes, atomic_write_parquet
 
 #: EPyMARL on this machine, MPE simple_spread (from the project brief).
 EPYMARL_STEPS_PER_S = {"qmix": 480.0, "mappo": 360.0}

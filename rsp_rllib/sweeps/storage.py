@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from pathlib import Path
 
 import pandas as pd
+
+from rsp_rllib.files import atomic_write_bytes
 
 
 def is_uri(path: str) -> bool:
@@ -52,31 +53,10 @@ def read_text(path: str) -> str:
         return f.read().decode()
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def write_bytes(path: str, data: bytes) -> None:
     """Writes ``data`` to ``path`` atomically."""
     if not is_uri(path):
-        target = Path(path)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
-        try:
-            # mkstemp makes the file private (0600); results are for everyone
-            # the umask allows, like any other file.
-            os.chmod(tmp, 0o666 & ~_umask())
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, target)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        atomic_write_bytes(path, data)
         return
     filesystem, p = _fs(path)
     filesystem.create_dir(p.rsplit("/", 1)[0], recursive=True)
