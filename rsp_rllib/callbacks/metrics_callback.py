@@ -15,21 +15,14 @@ from ray.rllib.callbacks.callbacks import RLlibCallback
 
 from rsp_rllib import constants as C
 from rsp_rllib.connectors.preference_target import raw_observations
-from rsp_rllib.metrics import observation_similarity, rsa
+from rsp_rllib.metrics import alive_from_infos, observation_similarity, rsa
 
 logger = logging.getLogger(__name__)
 
 
 def _alive(infos: list[Any]) -> np.ndarray:
     """bool ``[T]``: each info's ``INFO_ALIVE_KEY`` (True where a task sets none)."""
-    return np.fromiter(
-        (
-            bool(i.get(C.INFO_ALIVE_KEY, True)) if isinstance(i, dict) else True
-            for i in infos
-        ),
-        dtype=bool,
-        count=len(infos),
-    )
+    return alive_from_infos(infos, C.INFO_ALIVE_KEY)
 
 
 def _agent_arrays(

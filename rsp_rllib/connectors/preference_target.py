@@ -10,7 +10,7 @@ from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.utils.annotations import override
 
 from rsp_rllib import constants as C
-from rsp_rllib.metrics import observation_similarity
+from rsp_rllib.metrics import alive_from_infos, observation_similarity
 from rsp_rllib.nn.smooth_step import smooth_step
 
 
@@ -113,7 +113,18 @@ class PreferenceTargetConnector(ConnectorV2):
             ],
             axis=1,
         )  # [T, n, L]
-        return observation_similarity(obs)
+        alive = np.stack(
+            [
+                alive_from_infos(sa.get_infos(slice(0, t_len)), C.INFO_ALIVE_KEY)
+                for sa in agent_episodes
+            ],
+            axis=1,
+        )  # [T, n]
+        if alive.all():
+            return observation_similarity(obs)
+        # SMAC-style dead agents (alive=False in their info) are left out of the
+        # spread; a timestep with no agent alive gets os 0.
+        return np.nan_to_num(observation_similarity(obs, alive), nan=0.0)
 
     @override(ConnectorV2)
     def __call__(

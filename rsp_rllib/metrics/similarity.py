@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 
 
@@ -72,3 +75,16 @@ def observation_similarity(
         var = (((x - mean[:, None]) ** 2) * w).sum(1) / n
     out = np.sqrt(var).mean(-1)
     return out[0] if single else out
+
+
+def alive_from_infos(infos: Sequence[Any], key: str) -> np.ndarray:
+    """bool ``[T]``: each info's ``key`` flag (True where a task sets none).
+
+    SMAC-style tasks keep dead agents in the episode and say ``{key: False}`` in
+    their per-step info; every other task counts as all alive.
+    """
+    return np.fromiter(
+        (bool(i.get(key, True)) if isinstance(i, dict) else True for i in infos),
+        dtype=bool,
+        count=len(infos),
+    )

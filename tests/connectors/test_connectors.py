@@ -25,8 +25,18 @@ def obs_space():
     )
 
 
-def make_episode(rng, t_len):
-    """Episode whose obs[0] is the agent's index, so rows can be traced back."""
+def make_episode(rng, t_len, dead_from=None):
+    """Episode whose obs[0] is the agent's index, so rows can be traced back.
+
+    ``dead_from``: agent_2's info says ``alive=False`` from that timestep on.
+    """
+
+    def info(t):
+        dead = dead_from is not None and t >= dead_from
+        return {
+            a: ({C.INFO_ALIVE_KEY: False} if dead and a == "agent_2" else {})
+            for a in AGENTS
+        }
 
     def obs(t):
         out = {}
@@ -45,10 +55,11 @@ def make_episode(rng, t_len):
         action_space=gym.spaces.Dict({a: gym.spaces.Discrete(K) for a in AGENTS}),
         agent_to_module_mapping_fn=lambda aid, episode: C.SHARED_MODULE_ID,
     )
-    ep.add_env_reset(observations=obs(0))
+    ep.add_env_reset(observations=obs(0), infos=info(0))
     for t in range(t_len):
         ep.add_env_step(
             observations=obs(t + 1),
+            infos=info(t + 1),
             actions={a: int(rng.integers(K)) for a in AGENTS},
             rewards={a: 1.0 for a in AGENTS},
             extra_model_outputs={a: {} for a in AGENTS},
@@ -120,6 +131,30 @@ def test_preference_target_is_smooth_step_of_tau_minus_os(config):
         target[0], smooth_step(0.5 - expected_os, 2.0), rtol=1e-5
     )
     assert np.all(np.asarray(batch[C.PREF_TAU]) == 0.5)
+
+
+def test_dead_agents_are_left_out_of_the_preference_targets_os(config):
+    rng = np.random.default_rng(2)
+    episodes = [make_episode(rng, 6, dead_from=3)]
+    obs = np.stack(
+        [
+            np.stack(
+                [
+                    episodes[0].agent_episodes[a].get_observations(t)[C.OBS_KEY]
+                    for a in AGENTS
+                ]
+            )
+            for t in range(6)
+        ]
+    )
+    alive = np.ones((6, 3), bool)
+    alive[3:, 2] = False
+    expected = observation_similarity(obs, alive)
+    assert not np.allclose(expected[3:], observation_similarity(obs)[3:])
+    batch = run_learner_pipeline(config, episodes)[C.SHARED_MODULE_ID]
+    os_col = np.asarray(batch[C.OBS_SIMILARITY]).reshape(3, 6)
+    for row in os_col:
+        np.testing.assert_allclose(row, expected, rtol=1e-5)
 
 
 def test_running_median_tau_and_its_state():
