@@ -50,6 +50,7 @@ from ray.rllib.utils.metrics import (
 
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.qmix.replay import JointEpisode
+from rsp_rllib.metrics import alive_from_infos
 from rsp_rllib.nn.action_selection import random_available
 
 _ALL = "__all__"
@@ -93,8 +94,23 @@ class _Rollout:
         self.actions[:t] = old[3][:t]
         self.rewards[:t] = old[4][:t]
 
-    def joint_episode(self, terminated: bool) -> JointEpisode:
+    def joint_episode(self, terminated: bool, agent_ids: list[Any]) -> JointEpisode:
         t = self.t
+        alive = None
+        if any(
+            isinstance(i, dict) and C.INFO_ALIVE_KEY in i
+            for step in self.infos
+            for i in step.values()
+        ):
+            alive = np.stack(
+                [
+                    alive_from_infos(
+                        [step.get(aid, {}) for step in self.infos], C.INFO_ALIVE_KEY
+                    )
+                    for aid in agent_ids
+                ],
+                axis=1,
+            )
         return JointEpisode(
             obs=self.obs[: t + 1].copy(),
             avail_actions=self.avail[: t + 1].copy(),
@@ -104,6 +120,7 @@ class _Rollout:
             terminated=terminated,
             truncated=not terminated,
             infos=self.infos,
+            alive=alive,
         )
 
 
@@ -261,7 +278,7 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
 
     def _finish(self, i: int, terminated: bool) -> JointEpisode:
         ro = self._rollouts[i]
-        joint = ro.joint_episode(terminated)
+        joint = ro.joint_episode(terminated, self._agent_ids)
         ma_episode = self._to_rllib_episode(ro, terminated)
         self._done_episodes_for_metrics.append(ma_episode)
         make_callback(

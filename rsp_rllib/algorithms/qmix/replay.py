@@ -51,6 +51,9 @@ class JointEpisode:
         terminated: The episode ended in a terminal state (no bootstrap).
         truncated: The episode was cut by a time limit (bootstrap from step T).
         infos: Optional per-step info dicts (not stored by the replay).
+        alive: Optional bool ``[T+1, n]``: False where a SMAC-style task says the
+            agent is dead (``alive=False`` in its info). Dead agents are left out of
+            the observation similarity os (None: all alive).
     """
 
     obs: np.ndarray
@@ -61,6 +64,7 @@ class JointEpisode:
     terminated: bool
     truncated: bool
     infos: list[Any] | None = None
+    alive: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -81,6 +85,8 @@ class JointEpisode:
         ]
         if self.state is not None:
             checks.append(("state", self.state, (t1,)))
+        if self.alive is not None:
+            checks.append(("alive", self.alive, (t1, n)))
         for name, arr, lead in checks:
             if arr.shape[: len(lead)] != lead:
                 raise ValueError(
@@ -190,6 +196,14 @@ class JointEpisode:
         )
 
 
+def _episode_similarity(ep: JointEpisode) -> np.ndarray:
+    """os^t ``[T+1]`` of an episode, dead agents left out (0 where none is alive)."""
+    if ep.alive is None or ep.alive.all():
+        return observation_similarity(ep.obs).astype(np.float32)
+    os_t = observation_similarity(ep.obs, ep.alive)
+    return np.nan_to_num(os_t, nan=0.0).astype(np.float32)
+
+
 @dataclasses.dataclass
 class _Stored:
     obs: np.ndarray
@@ -263,7 +277,7 @@ class EpisodeReplayBuffer:
                 actions=ep.actions,
                 reward=ep.team_rewards(self.team_reward),
                 terminated=bool(ep.terminated),
-                os=observation_similarity(ep.obs).astype(np.float32),
+                os=_episode_similarity(ep),
             )
             if len(self._items) < self.capacity:
                 self._items.append(item)

@@ -75,6 +75,28 @@ def test_team_reward_sum_and_obs_similarity():
     np.testing.assert_allclose(batch[R.OBS_SIM][0], [1.0, 1.0, 1.0])
 
 
+def test_dead_agents_are_left_out_of_os():
+    from rsp_rllib.metrics import observation_similarity
+
+    rng = np.random.default_rng(0)
+    ep = episode(4, n=3)
+    ep.obs = rng.normal(size=ep.obs.shape).astype(np.float32)
+    alive = np.ones((5, 3), bool)
+    alive[2:, 1] = False
+    alive[4, :] = False  # Nobody alive at the last step: os 0.
+    ep.alive = alive
+    ep.validate()
+    buf = EpisodeReplayBuffer(4, seed=0)
+    buf.add([ep])
+    got = buf.sample(1)[R.OBS_SIM][0]
+    expected = observation_similarity(ep.obs, alive)
+    np.testing.assert_allclose(got[:4], expected[:4], rtol=1e-6)
+    assert got[4] == 0.0
+    assert not np.allclose(got[2:4], observation_similarity(ep.obs)[2:4])
+    with pytest.raises(ValueError, match="alive must start with"):
+        episode(4, n=3).__class__(**{**ep.__dict__, "alive": np.ones((3, 3), bool)})
+
+
 def test_fifo_capacity():
     buf = EpisodeReplayBuffer(3, seed=0)
     buf.add([episode(2, value=float(v)) for v in range(5)])
