@@ -21,6 +21,7 @@ Pieces (data flows one way):
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -64,6 +65,8 @@ from rsp_rllib.rl_modules.q_networks import (
 
 #: Agent-network modes: the plain shared network or RSP's revised shared one.
 SHARING_MODES = ("shared", "rsp")
+#: Seconds to wait when no env runner returned samples (see training_step).
+NO_SAMPLE_BACKOFF_S = 0.5
 
 
 class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
@@ -422,6 +425,11 @@ class QMIX(Algorithm):
                 _return_metrics=True,
             )
         self.metrics.aggregate(runner_results, key=ENV_RUNNER_RESULTS)
+        if not episodes and config.num_env_runners:
+            # No runner answered (failed, timed out, or being restarted): wait a
+            # little instead of spinning on the CPUs that the restart needs.
+            time.sleep(NO_SAMPLE_BACKOFF_S)
+            return
         with self.metrics.log_time((TIMERS, REPLAY_BUFFER_ADD_DATA_TIMER)):
             finished = [e for e in episodes if isinstance(e, JointEpisode) or e.is_done]
             added = self.replay.add(finished, agent_ids=self._agent_ids)
