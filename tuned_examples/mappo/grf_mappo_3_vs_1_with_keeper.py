@@ -14,8 +14,8 @@ Results to expect (2-core CPU shared with other jobs):
     measured only with --steps 25000 (7-22 min per run; results/testbeds/
     grf_summary.md): greedy win rate 0.0 (no goal in 32 greedy episodes), train RSA
     ~0.39 (the uniform-random level), greedy RSA 1.00 at every evaluation (all
-    agents take one action). The default budget below (pymarl2's) has not been run
-    here: about 10-20 hours per run.
+    agents take one action; 2 seeds). The default budget below (pymarl2's) has not
+    been run here: about 10-20 hours per run.
 """
 
 from rsp_rllib import MAPPOConfig

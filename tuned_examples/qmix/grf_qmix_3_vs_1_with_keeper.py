@@ -13,9 +13,9 @@ How to run:
 Results to expect (2-core CPU shared with other jobs):
     measured only with --steps 25000 (7-22 min per run; results/testbeds/
     grf_summary.md): greedy win rate 0.0 (no goal in 32 greedy episodes), train RSA
-    ~0.39 (the uniform-random level), greedy RSA drifting 0.78 -> 0.35 (seed 0). The
-    default budget below (pymarl2's) has not been run here: about 10-20 hours per
-    run.
+    ~0.39 (the uniform-random level), greedy RSA drifting down (0.78 -> 0.35 and
+    1.00 -> 0.64 over 2 seeds). The default budget below (pymarl2's) has not been
+    run here: about 10-20 hours per run.
 """
 
 from rsp_rllib.algorithms.qmix import QMIXConfig
