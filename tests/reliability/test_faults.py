@@ -99,6 +99,52 @@ def test_mappo_recreates_a_failed_env_and_drops_its_episode(ray_start, tmp_path)
     assert seen and not broken & set(seen)
 
 
+def _spy_replay(algo) -> list:
+    seen: list = []
+    add = algo.replay.add
+
+    def spy(episodes, agent_ids=None):
+        episodes = list(episodes)
+        for ep in episodes:
+            for info in ep.infos or []:
+                seen.extend(v.get(C.FAULT_TAG_KEY) for v in info.values())
+        return add(episodes, agent_ids=agent_ids)
+
+    algo.replay.add = spy
+    return seen
+
+
+def test_qmix_local_runner_recreates_a_failed_env_and_drops_its_episodes(
+    ray_start, tmp_path
+):
+    config = _faulty_config(
+        "qmix-rsp", tmp_path, raise_prob=0.01, max_faults=3
+    ).fault_tolerance(restart_failed_sub_environments=True)
+    algo = config.build_algo()
+    try:
+        seen = _spy_replay(algo)
+        results = [algo.train() for _ in range(3)]
+    finally:
+        algo.stop()
+    faults = read_faults(tmp_path)
+    assert len(faults) == 3, faults
+    assert results[-1]["env_runners"]["num_env_step_failures"] == 3
+    assert results[-1]["training_iteration"] == 3
+    broken = {f["tag"] for f in faults}
+    assert seen and not broken & set(seen)
+
+
+def test_qmix_local_runner_without_restart_names_the_option(ray_start, tmp_path):
+    config = _faulty_config("qmix", tmp_path, raise_prob=1.0, max_faults=1)
+    config.environment(disable_env_checking=True)  # RLlib's check would step it.
+    algo = config.build_algo()
+    try:
+        with pytest.raises(RuntimeError, match="restart_failed_sub_environments"):
+            algo.train()
+    finally:
+        algo.stop()
+
+
 @pytest.mark.slow
 def test_qmix_restarts_a_failed_env_runner(ray_start, tmp_path):
     config = (

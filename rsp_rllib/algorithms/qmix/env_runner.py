@@ -28,12 +28,14 @@ Sampling semantics:
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
 import torch
 from ray.rllib.callbacks.utils import make_callback
 from ray.rllib.core.columns import Columns
+from ray.rllib.env.env_runner import NUM_ENV_STEP_FAILURES_LIFETIME
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
 from ray.rllib.utils.annotations import override
@@ -54,6 +56,7 @@ from rsp_rllib.metrics import alive_from_infos
 from rsp_rllib.nn.action_selection import random_available
 
 _ALL = "__all__"
+logger = logging.getLogger(__name__)
 
 
 class _Rollout:
@@ -368,9 +371,20 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
                 if ro.t >= ro.cap:
                     ro.grow()
                 a = actions[i]
-                obs, rew, term, trunc, infos = self._envs[i].step(
-                    dict(zip(ids, a.tolist(), strict=True))
-                )
+                try:
+                    obs, rew, term, trunc, infos = self._envs[i].step(
+                        dict(zip(ids, a.tolist(), strict=True))
+                    )
+                except Exception as err:  # noqa: BLE001 - any env error
+                    self._on_env_step_failure(err, explore)
+                    # Every episode in progress is gone; those already finished
+                    # are kept. Start over on fresh envs.
+                    active[:] = True
+                    if by_episodes:
+                        missing = num_episodes - len(done_episodes)
+                        active[missing:] = False
+                        started = len(done_episodes) + int(active.sum())
+                    break
                 t = ro.t
                 ro.actions[t] = a
                 ro.rewards[t] = [rew.get(aid, 0.0) for aid in ids]
@@ -393,6 +407,28 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         self._steps_since_sync += env_ts
         self._log_sample_metrics(env_ts, len(done_episodes))
         return done_episodes
+
+    def _on_env_step_failure(self, err: Exception, explore: bool) -> None:
+        """RLlib's ``restart_failed_sub_environments``: count the failure, then
+        re-create the envs and reset every episode (their data is dropped), or
+        raise when the option is off."""
+        self.metrics.log_value(NUM_ENV_STEP_FAILURES_LIFETIME, 1, reduce="lifetime_sum")
+        if not self.config.restart_failed_sub_environments:
+            raise RuntimeError(
+                f"{type(self).__name__}: an env step failed and "
+                "restart_failed_sub_environments is off (set "
+                "config.fault_tolerance(restart_failed_sub_environments=True) to "
+                f"re-create the env and go on): {err!r}"
+            ) from err
+        logger.exception(
+            "%s: env step failed; re-creating the envs and dropping the episodes in "
+            "progress: %r",
+            type(self).__name__,
+            err,
+        )
+        self.make_env()
+        self._setup_layout()
+        self._reset_all(explore)
 
     def _log_sample_metrics(self, env_ts: int, episodes: int) -> None:
         log = self.metrics.log_value
