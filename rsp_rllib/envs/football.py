@@ -48,6 +48,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from rsp_rllib.constants import INFO_WON_KEY
+from rsp_rllib.envs.env_config import merged_env_config
 
 __all__ = [
     "FOOTBALL_DEFAULTS",
@@ -367,13 +368,8 @@ def football_factory(scenario: str) -> Callable[[dict[str, Any]], ParallelEnv]:
     _check_scenario(scenario)
 
     def make(env_config: dict[str, Any]) -> ParallelEnv:
-        unknown = sorted(set(env_config) - set(FOOTBALL_DEFAULTS), key=str)
-        if unknown:
-            raise ValueError(
-                f"Unknown env_config key(s) {unknown} for grf/{scenario}; accepted "
-                f"keys: {sorted(FOOTBALL_DEFAULTS)}."
-            )
-        return GRFParallelEnv(scenario, **{**FOOTBALL_DEFAULTS, **env_config})
+        merged = merged_env_config(f"grf/{scenario}", env_config, FOOTBALL_DEFAULTS)
+        return GRFParallelEnv(scenario, **merged)
 
     make.__name__ = make.__qualname__ = f"grf_{scenario}"
     make.__doc__ = f"Builds ``GRFParallelEnv({scenario!r}, **env_config)``."

@@ -10,6 +10,8 @@ from typing import Any
 
 from pettingzoo import ParallelEnv
 
+from rsp_rllib.envs.env_config import merged_env_config
+
 __all__ = ["SIMPLE_SPREAD_DEFAULTS", "simple_spread"]
 
 #: Accepted ``env_config`` keys of :func:`simple_spread` and their defaults.
@@ -40,12 +42,7 @@ def simple_spread(env_config: dict[str, Any]) -> ParallelEnv:
         ValueError: If ``env_config`` has a key other than the accepted ones.
         ImportError: If ``mpe2`` is not installed.
     """
-    unknown = sorted(set(env_config) - set(SIMPLE_SPREAD_DEFAULTS), key=str)
-    if unknown:
-        raise ValueError(
-            f"Unknown env_config key(s) {unknown} for mpe/simple_spread; accepted "
-            f"keys: {sorted(SIMPLE_SPREAD_DEFAULTS)}."
-        )
+    kwargs = merged_env_config("mpe/simple_spread", env_config, SIMPLE_SPREAD_DEFAULTS)
     try:
         from mpe2 import simple_spread_v3
     except ImportError as err:
@@ -54,5 +51,4 @@ def simple_spread(env_config: dict[str, Any]) -> ParallelEnv:
             "Multi-Agent Particle Environments moved from pettingzoo.mpe to the "
             "separate mpe2 package.)"
         ) from err
-    kwargs = {**SIMPLE_SPREAD_DEFAULTS, **env_config}
     return simple_spread_v3.parallel_env(**kwargs, continuous_actions=False)

@@ -67,6 +67,7 @@ from rsp_rllib.constants import (
     PZ_ACTION_MASK_KEY,
     PZ_OBSERVATION_KEY,
 )
+from rsp_rllib.envs.env_config import merged_env_config
 
 __all__ = [
     "SMAX_DEFAULTS",
@@ -569,14 +570,9 @@ def smax_factory(scenario: str) -> Callable[[dict[str, Any]], ParallelEnv]:
     _check_scenario(scenario)
 
     def make(env_config: dict[str, Any]) -> ParallelEnv:
-        unknown = sorted(set(env_config) - set(SMAX_DEFAULTS), key=str)
-        if unknown:
-            raise ValueError(
-                f"Unknown env_config key(s) {unknown} for smax/{scenario}; accepted "
-                f"keys: {sorted(SMAX_DEFAULTS)}."
-            )
+        merged = merged_env_config(f"smax/{scenario}", env_config, SMAX_DEFAULTS)
         import_jaxmarl(f"smax/{scenario}")
-        return SMAXParallelEnv(scenario, **{**SMAX_DEFAULTS, **env_config})
+        return SMAXParallelEnv(scenario, **merged)
 
     make.__name__ = make.__qualname__ = f"smax_{scenario}"
     make.__doc__ = f"Builds ``SMAXParallelEnv({scenario!r}, **env_config)``."
