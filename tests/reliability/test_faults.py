@@ -36,7 +36,10 @@ FAULTY = "rsp_rllib.envs.faults:make_faulty_env"
 def _faulty_config(name: str, log_dir, **faults):
     config = small_config(name, seed=0)
     env_config = {"task": "builtin/same_action", "seed": 0, "log_dir": str(log_dir)}
-    return config.task(FAULTY, {**env_config, **faults})
+    config = config.task(FAULTY, {**env_config, **faults})
+    # RLlib's env check steps the env at build time: a fault there (the fault stream
+    # is seeded with the process id) would fail the build, not test recovery.
+    return config.environment(disable_env_checking=True)
 
 
 def _spy_mappo(algo) -> list:
@@ -136,7 +139,6 @@ def test_qmix_local_runner_recreates_a_failed_env_and_drops_its_episodes(
 
 def test_qmix_local_runner_without_restart_names_the_option(ray_start, tmp_path):
     config = _faulty_config("qmix", tmp_path, raise_prob=1.0, max_faults=1)
-    config.environment(disable_env_checking=True)  # RLlib's check would step it.
     algo = config.build_algo()
     try:
         with pytest.raises(RuntimeError, match="restart_failed_sub_environments"):
