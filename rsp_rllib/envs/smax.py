@@ -158,7 +158,7 @@ def import_jaxmarl(task: str = "The smax tasks") -> Any:
             f"{task} require the {SMAX_EXTRA!r} extra, but jaxmarl cannot be "
             f"imported ({err}). Install it with `pip install rsp_rllib[{SMAX_EXTRA}]` "
             f"(from a checkout: `pip install -e '.[{SMAX_EXTRA}]'`, or `make "
-            f"install-{SMAX_EXTRA}`)."
+            f"{SMAX_EXTRA}`)."
         ) from err
     return jaxmarl
 

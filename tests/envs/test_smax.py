@@ -78,6 +78,8 @@ def test_missing_jaxmarl_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "jaxmarl", None)
     with pytest.raises(smax_mod.SMAXMissingError, match=r"rsp_rllib\[smax\]"):
         make_parallel_env(TASK)
+    with pytest.raises(smax_mod.SMAXMissingError, match="`make smax`"):
+        make_parallel_env(TASK)
     with pytest.raises(ImportError, match=r"'smax' extra"):
         RSPMultiAgentEnv({"env": "smax/3m"})
 
