@@ -39,7 +39,7 @@ class BatchedMetricsEnvRunner(MultiAgentEnvRunner):
         self._pending_episodes = 0
         self._pending_agent_steps: Counter[str] = Counter()
         self._pending_module_steps: Counter[str] = Counter()
-        self._pending_prometheus: dict[int, tuple[Any, int]] = {}
+        self._pending_prometheus: Counter[Any] = Counter()
 
     @override(MultiAgentEnvRunner)
     def _increase_sampled_metrics(self, num_steps, next_obs, episode):
@@ -53,9 +53,7 @@ class BatchedMetricsEnvRunner(MultiAgentEnvRunner):
 
     @override(MultiAgentEnvRunner)
     def _log_env_steps(self, metric: Any, num_steps: int) -> None:
-        key = id(metric)
-        _, pending = self._pending_prometheus.get(key, (metric, 0))
-        self._pending_prometheus[key] = (metric, pending + num_steps)
+        self._pending_prometheus[metric] += num_steps
 
     @override(MultiAgentEnvRunner)
     def _sample(self, **kwargs: Any):
@@ -83,7 +81,7 @@ class BatchedMetricsEnvRunner(MultiAgentEnvRunner):
         for mid, n in self._pending_module_steps.items():
             log((NUM_MODULE_STEPS_SAMPLED, mid), n, reduce="sum")
             log((NUM_MODULE_STEPS_SAMPLED_LIFETIME, mid), n, reduce="lifetime_sum")
-        for metric, n in self._pending_prometheus.values():
+        for metric, n in self._pending_prometheus.items():
             super()._log_env_steps(metric, n)
         self._pending_env_steps = 0
         self._pending_episodes = 0

@@ -99,21 +99,15 @@ class _Rollout:
 
     def joint_episode(self, terminated: bool, agent_ids: list[Any]) -> JointEpisode:
         t = self.t
-        alive = None
-        if any(
-            isinstance(i, dict) and C.INFO_ALIVE_KEY in i
-            for step in self.infos
-            for i in step.values()
-        ):
-            alive = np.stack(
-                [
-                    alive_from_infos(
-                        [step.get(aid, {}) for step in self.infos], C.INFO_ALIVE_KEY
-                    )
-                    for aid in agent_ids
-                ],
-                axis=1,
-            )
+        alive = np.stack(
+            [
+                alive_from_infos(
+                    [step.get(aid, {}) for step in self.infos], C.INFO_ALIVE_KEY
+                )
+                for aid in agent_ids
+            ],
+            axis=1,
+        )
         return JointEpisode(
             obs=self.obs[: t + 1].copy(),
             avail_actions=self.avail[: t + 1].copy(),
@@ -123,7 +117,7 @@ class _Rollout:
             terminated=terminated,
             truncated=not terminated,
             infos=self.infos,
-            alive=alive,
+            alive=None if alive.all() else alive,
         )
 
 
