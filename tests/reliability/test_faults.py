@@ -157,17 +157,7 @@ def test_qmix_restarts_a_failed_env_runner(ray_start, tmp_path):
         )
     )
     algo = config.build_algo()
-    seen: list = []
-    add = algo.replay.add
-
-    def spy(episodes, agent_ids=None):
-        episodes = list(episodes)
-        for ep in episodes:
-            for info in ep.infos or []:
-                seen.extend(v.get(C.FAULT_TAG_KEY) for v in info.values())
-        return add(episodes, agent_ids=agent_ids)
-
-    algo.replay.add = spy
+    seen = _spy_replay(algo)
     try:
         results = [algo.train() for _ in range(3)]
         restarts = algo.env_runner_group.num_remote_worker_restarts()
