@@ -73,3 +73,18 @@ def test_mixture_endpoints_and_sum():
     )
     with pytest.raises(ValueError, match="same shape"):
         mix_outputs(s, torch.zeros(4, 2), None)
+
+
+def test_split_linear_from_linears_keeps_weights_and_checks_widths():
+    from torch import nn
+
+    from rsp_rllib.nn import SplitLinear
+
+    a, b = nn.Linear(4, 3), nn.Linear(4, 2)
+    fused = SplitLinear.from_linears([a, b])
+    x = torch.randn(5, 4)
+    out_a, out_b = fused(x)
+    torch.testing.assert_close(out_a, a(x))
+    torch.testing.assert_close(out_b, b(x))
+    with pytest.raises(ValueError, match=r"same input width, got in_features \[3, 4\]"):
+        SplitLinear.from_linears([a, nn.Linear(3, 2)])

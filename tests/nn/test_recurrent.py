@@ -116,3 +116,8 @@ def test_bad_input_shapes():
         net(torch.zeros(2, 5), torch.zeros(2, dtype=torch.long), _state(net, 2))
     with pytest.raises(ValueError, match=r"agent_index must be \[B, T\]"):
         net(torch.zeros(2, 3, 5), torch.zeros(2, dtype=torch.long), _state(net, 2))
+
+
+def test_gate_needs_hidden_widths():
+    with pytest.raises(ValueError, match="gate_hidden must not be empty"):
+        RSPRecurrentQNetwork(5, 4, 3, hidden=8, gate_hidden=())
