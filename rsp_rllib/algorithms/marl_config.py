@@ -86,6 +86,7 @@ class MARLConfigMixin:
         tau_window: int = NotProvided,
         gate_hidden: list[int] = NotProvided,
         individual_hidden: int | None = NotProvided,
+        individual_trunk: str | None = NotProvided,
     ):
         """Revise the shared network with RSP (see ``RSPOptions`` for each option).
 
@@ -104,6 +105,7 @@ class MARLConfigMixin:
             tau_window=tau_window,
             gate_hidden=gate_hidden,
             individual_hidden=individual_hidden,
+            individual_trunk=individual_trunk,
         )
         self.sharing_mode = "rsp"
         return self

@@ -9,6 +9,7 @@ from typing import Any
 from rsp_rllib import constants as C
 
 GATES = ("learned", "none")
+INDIVIDUAL_TRUNKS = ("gru", "mlp")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +35,9 @@ class RSPOptions:
         individual_hidden: Width of the individual trunk (QMIX: its GRU; MAPPO: each
             of its hidden layers); None = the shared network's width. A narrower
             trunk makes RSP cheaper (see the README's performance section).
+        individual_trunk: Kind of the individual trunk: "gru" (recurrent) or "mlp"
+            (feed-forward, no state); None = the kind of the shared network's trunk
+            (QMIX: GRU; MAPPO: its ``trunk`` setting).
     """
 
     beta: float = 0.01
@@ -45,6 +49,7 @@ class RSPOptions:
     shared_agent_id: bool = True
     gate_hidden: tuple[int, ...] = (32,)
     individual_hidden: int | None = None
+    individual_trunk: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.beta, (int, float)) or not math.isfinite(self.beta):
@@ -84,6 +89,17 @@ class RSPOptions:
                 "RSP share_trunk=True puts the individual heads on the shared trunk; "
                 f"individual_hidden={w} has no trunk to size (leave it None)"
             )
+        kind = self.individual_trunk
+        if kind is not None and kind not in INDIVIDUAL_TRUNKS:
+            raise ValueError(
+                f"RSP individual_trunk must be one of {INDIVIDUAL_TRUNKS} or None, "
+                f"got {kind!r}"
+            )
+        if kind is not None and self.share_trunk:
+            raise ValueError(
+                "RSP share_trunk=True puts the individual heads on the shared trunk; "
+                f"individual_trunk={kind!r} has no trunk to choose (leave it None)"
+            )
 
     def replace(self, **changes: Any) -> RSPOptions:
         """A copy with ``changes`` applied (validated)."""
@@ -112,6 +128,7 @@ class RSPOptions:
             "share_trunk": self.share_trunk,
             "agent_id_onehot": self.shared_agent_id,
             "individual_hidden": self.individual_hidden,
+            "individual_trunk": self.individual_trunk,
         }
 
     @classmethod

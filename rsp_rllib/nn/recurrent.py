@@ -36,6 +36,8 @@ from rsp_rllib.nn.layers import MLP, AgentEmbedding, PerAgentMLP, SplitLinear
 #: Recurrent-state keys.
 H_SHARED = "h"
 H_INDIVIDUAL = "h_ind"
+#: Kinds of RSP's individual trunk: a GRU like the shared one, or feed-forward.
+INDIVIDUAL_TRUNKS = ("gru", "mlp")
 
 
 class GRUTrunk(nn.Module):
@@ -64,6 +66,28 @@ class GRUTrunk(nn.Module):
         """
         y, h = self.gru(F.relu(z), h0.unsqueeze(0).contiguous())
         return y, h.squeeze(0)
+
+
+class FeedForwardTrunk(nn.Module):
+    """``ReLU -> Linear -> ReLU`` over the output of a first layer kept outside.
+
+    The memoryless counterpart of :class:`GRUTrunk` (same widths, no state): RSP's
+    individual trunk with ``individual_trunk="mlp"``.
+
+    Args:
+        hidden: Width of the first layer's output and of the features.
+    """
+
+    def __init__(self, hidden: int) -> None:
+        super().__init__()
+        if hidden < 1:
+            raise ValueError(f"FeedForwardTrunk: hidden must be >= 1, got {hidden}")
+        self.hidden = hidden
+        self.fc = nn.Linear(hidden, hidden)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """Args: z ``[..., H]`` (first-layer pre-activation). Returns ``[..., H]``."""
+        return F.relu(self.fc(F.relu(z)))
 
 
 def _check_inputs(
@@ -200,8 +224,14 @@ class RSPRecurrentQNetwork(nn.Module):
         gate: bool = True,
         gate_hidden: Sequence[int] = (32,),
         individual_hidden: int | None = None,
+        individual_trunk: str = "gru",
     ) -> None:
         super().__init__()
+        if individual_trunk not in INDIVIDUAL_TRUNKS:
+            raise ValueError(
+                f"RSPRecurrentQNetwork: individual_trunk must be one of "
+                f"{INDIVIDUAL_TRUNKS}, got {individual_trunk!r}"
+            )
         if gate and not gate_hidden:
             raise ValueError("RSPRecurrentQNetwork: gate_hidden must not be empty")
         if share_trunk and individual_hidden not in (None, hidden):
@@ -221,7 +251,8 @@ class RSPRecurrentQNetwork(nn.Module):
             ind_width = hidden
         else:
             ind_width = hidden if individual_hidden is None else int(individual_hidden)
-            self.individual_trunk = GRUTrunk(ind_width)
+            trunk_cls = GRUTrunk if individual_trunk == "gru" else FeedForwardTrunk
+            self.individual_trunk = trunk_cls(ind_width)
             first.append(nn.Linear(obs_dim, ind_width))
         self.individual_heads = PerAgentMLP(
             ind_width, [], n_actions, n_agents=n_agents, out_gain=1.0
@@ -243,7 +274,7 @@ class RSPRecurrentQNetwork(nn.Module):
     def initial_state(self) -> dict[str, torch.Tensor]:
         """``{"h": zeros [H]}`` plus ``{"h_ind": zeros [H_ind]}`` with its own trunk."""
         state = self.shared.initial_state()
-        if self.individual_trunk is not None:
+        if isinstance(self.individual_trunk, GRUTrunk):
             state[H_INDIVIDUAL] = torch.zeros(self.individual_trunk.hidden)
         return state
 
@@ -263,6 +294,8 @@ class RSPRecurrentQNetwork(nn.Module):
         next_state = {H_SHARED: h_shared}
         if self.individual_trunk is None:
             y_ind = y_shared
+        elif not isinstance(self.individual_trunk, GRUTrunk):
+            y_ind = self.individual_trunk(parts[1])
         else:
             y_ind, next_state[H_INDIVIDUAL] = self.individual_trunk(
                 parts[1], state[H_INDIVIDUAL]

@@ -21,7 +21,8 @@ used): ``n_agents``, ``hidden`` (default [64, 64]), ``activation`` ("tanh"),
 ``agent_id_onehot`` (bool), ``critic_input`` ("obs" or "state"), ``critic_hidden``,
 and for RSP ``gate`` ("learned" | "none"), ``gate_hidden`` ([32]),
 ``share_trunk`` (bool), ``individual_hidden`` (None, an int for every layer, or
-widths).
+widths), ``individual_trunk`` (None: same kind as ``trunk``; "mlp": feed-forward
+even beside a GRU trunk; "gru" only with ``trunk="gru"``).
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ _DEFAULTS: dict[str, Any] = {
     "gate_hidden": [32],
     "share_trunk": False,
     "individual_hidden": None,  # None: same as "hidden".
+    "individual_trunk": None,  # None: same as "trunk".
     "trunk": "mlp",  # "mlp" or "gru" (fc -> GRU, a stateful module).
     "value_norm": False,  # MAPPO's ValueNorm: the critic predicts normalized values.
 }
@@ -328,6 +330,17 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
         cfg = self.cfg
         if cfg["gate"] not in _GATES:
             raise ValueError(f"gate must be one of {_GATES}, got {cfg['gate']!r}")
+        kind = cfg["individual_trunk"] or cfg["trunk"]
+        if kind not in _TRUNKS:
+            raise ValueError(
+                f"individual_trunk must be one of {_TRUNKS} or None, got {kind!r}"
+            )
+        if kind == "gru" and not self.recurrent:
+            raise ValueError(
+                "individual_trunk='gru' needs a recurrent module (trunk='gru'); with "
+                f"trunk={cfg['trunk']!r} use individual_trunk=None or 'mlp'"
+            )
+        self.individual_recurrent = kind == "gru"
         act = cfg["activation"]
         ind_hidden = cfg["individual_hidden"] or cfg["hidden"]
         if isinstance(ind_hidden, int):  # One width for every individual layer.
@@ -355,7 +368,9 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
             self.individual_rest = None
             ind_dim = self.shared.out_dim
         else:
-            self.individual_rest = _rest(ind_hidden, act, recurrent=self.recurrent)
+            self.individual_rest = _rest(
+                ind_hidden, act, recurrent=self.individual_recurrent
+            )
             ind_dim = ind_hidden[-1]
         self.individual_heads = PerAgentMLP(
             ind_dim, [], self.n_actions, n_agents=self.n_agents, out_gain=0.01
@@ -370,7 +385,7 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
 
     def _state_widths(self) -> dict[str, int]:
         widths = {H_SHARED: self.shared.out_dim}
-        if self.individual_rest is not None:
+        if self.individual_rest is not None and self.individual_recurrent:
             widths[H_INDIVIDUAL] = self.individual_heads.net[0].weight.shape[1]
         return widths
 
@@ -391,7 +406,7 @@ class RSPPolicyModule(MultiAgentActorCriticModule):
         state_out = {} if hs_out is None else {H_SHARED: hs_out}
         if self.individual_rest is None:
             h_ind = h_shared
-        elif self.recurrent:
+        elif self.individual_recurrent:
             h_ind, hi_out = self.individual_rest(
                 self.act(parts[1]), state[H_INDIVIDUAL]
             )

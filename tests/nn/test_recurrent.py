@@ -110,6 +110,36 @@ def test_individual_trunk_width_is_configurable():
         RSPRecurrentQNetwork(5, 4, 3, hidden=16, share_trunk=True, individual_hidden=8)
 
 
+def test_feed_forward_individual_trunk_is_memoryless():
+    torch.manual_seed(0)
+    net = RSPRecurrentQNetwork(5, 4, 3, hidden=16, individual_trunk="mlp")
+    assert set(net.initial_state()) == {H_SHARED}  # No individual GRU state.
+    obs = torch.randn(6, 7, 5)
+    idx = torch.arange(3).repeat(2).unsqueeze(1).expand(6, 7)
+    q, state, extra = net(obs, idx, _state(net, 6))
+    assert q.shape == (6, 7, 4) and set(state) == {H_SHARED}
+    assert extra["gate"].shape == (6, 7)
+    # Step by step (the env-runner path) equals the sequence pass.
+    s = _state(net, 6)
+    for t in range(7):
+        q_t, s, _ = net(obs[:, t : t + 1], idx[:, t : t + 1], s)
+        torch.testing.assert_close(q_t[:, 0], q[:, t])
+    # The individual features at t depend on o_t only: the trunk is fc -> ReLU ->
+    # Linear -> ReLU on the fused first layer's individual part.
+    z = net.input_layer(obs)[1]
+    y = net.individual_trunk(z)
+    torch.testing.assert_close(y[:, 3], net.individual_trunk(z[:, 3]))
+    assert isinstance(net.individual_trunk.fc, torch.nn.Linear)
+
+
+def test_individual_trunk_kind_is_checked():
+    with pytest.raises(
+        ValueError,
+        match=r"individual_trunk must be one of \('gru', 'mlp'\), got 'lstm'",
+    ):
+        RSPRecurrentQNetwork(5, 4, 3, hidden=8, individual_trunk="lstm")
+
+
 def test_bad_input_shapes():
     net = RecurrentQNetwork(5, 4, 3, hidden=8)
     with pytest.raises(ValueError, match=r"obs must be \[B, T, 5\], got \(2, 5\)"):
