@@ -2,8 +2,9 @@
 
 Two parts, both measured in one process so that ratios compare like with like:
 
-1. **Throughput**: every algorithm is built up front; after one warm-up
-   iteration each, the algorithms train in interleaved rounds (A, B, C, A, B, C,
+1. **Throughput**: every algorithm is built up front and warmed up until its
+   learner updates in every iteration (QMIX first fills its replay with one batch
+   of episodes); then the algorithms train in interleaved rounds (A, B, C, A, B, C,
    ...), so a change of machine load hits all of them alike. Reported: env steps/s
    per algorithm and the ratio of each RSP variant to its base, with 0 and 1
    remote env runners, on MPE simple_spread and a built-in task.
@@ -27,6 +28,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
 from rsp_rllib.files import atomic_write_bytes, atomic_write_parquet
 
@@ -47,6 +49,25 @@ def _available(names: tuple[str, ...]) -> list[str]:
     return [n for n in names if n in ALGORITHMS]
 
 
+def _learned(result: dict) -> bool:
+    """Whether the learner made at least one update in this training iteration."""
+    return C.SHARED_MODULE_ID in (result.get("learners") or {})
+
+
+def _warm_up(algo, name: str, max_iterations: int = 50) -> None:
+    """Train until the learner updates in every iteration, so that the measured
+    rounds are the steady state: QMIX samples without updating until its replay
+    holds one batch of episodes (128, about 3 iterations), and the first
+    iteration of any algorithm pays one-off costs."""
+    for _ in range(max_iterations):
+        if _learned(algo.train()):
+            algo.train()  # The first learning iteration started without updates.
+            return
+    raise RuntimeError(
+        f"{name}: no learner update after {max_iterations} warm-up iterations"
+    )
+
+
 def throughput(tasks, algos, runners_list, rounds: int, seed: int) -> pd.DataFrame:
     """Interleaved env-steps/s of ``algos`` (see the module docstring)."""
 
@@ -58,16 +79,18 @@ def throughput(tasks, algos, runners_list, rounds: int, seed: int) -> pd.DataFra
                 cfg = get_algorithm(name).build(None).task(task).debugging(seed=seed)
                 cfg.env_runners(num_env_runners=runners)
                 algo = cfg.build_algo()
-                algo.train()  # Warm-up: first-iteration costs are not throughput.
+                _warm_up(algo, name)
                 built[name] = algo
             steps = dict.fromkeys(algos, 0.0)
             secs = dict.fromkeys(algos, 0.0)
+            learned = dict.fromkeys(algos, 0)
             for _ in range(rounds):
                 for name, algo in built.items():
                     t0 = time.perf_counter()
                     result = algo.train()
                     secs[name] += time.perf_counter() - t0
                     steps[name] += result["env_runners"]["num_env_steps_sampled"]
+                    learned[name] += _learned(result)
             for algo in built.values():
                 algo.stop()
             for name in algos:
@@ -80,6 +103,7 @@ def throughput(tasks, algos, runners_list, rounds: int, seed: int) -> pd.DataFra
                         "env_steps": steps[name],
                         "seconds": secs[name],
                         "env_steps_per_s": sps,
+                        "rounds_with_updates": f"{learned[name]}/{rounds}",
                     }
                 )
                 print(

@@ -1,0 +1,43 @@
+"""The throughput bench measures the steady state: every measured round learns."""
+
+from __future__ import annotations
+
+import pytest
+
+from rsp_rllib.algorithms.qmix import QMIXConfig
+from rsp_rllib.bench import _learned, _warm_up
+
+
+def _qmix(train_batch_episodes: int):
+    return (
+        QMIXConfig()
+        .task("builtin/same_action")
+        .debugging(seed=0)
+        .training(
+            train_batch_episodes=train_batch_episodes,
+            replay_capacity=max(500, train_batch_episodes),
+        )
+        .reporting(min_sample_timesteps_per_iteration=100)
+        .build_algo()
+    )
+
+
+def test_warm_up_waits_for_the_replay_to_fill(ray_start):
+    # 16 episodes of 25 steps before QMIX's first update: the first iterations of
+    # 100 env steps sample without learning, and the bench must not time them.
+    algo = _qmix(train_batch_episodes=16)
+    try:
+        _warm_up(algo, "qmix")
+        assert algo.replay.num_added >= 16
+        assert _learned(algo.train())
+    finally:
+        algo.stop()
+
+
+def test_warm_up_fails_loudly_when_nothing_learns(ray_start):
+    algo = _qmix(train_batch_episodes=1000)
+    try:
+        with pytest.raises(RuntimeError, match="qmix: no learner update after 2"):
+            _warm_up(algo, "qmix", max_iterations=2)
+    finally:
+        algo.stop()
