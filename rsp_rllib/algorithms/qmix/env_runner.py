@@ -314,13 +314,18 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         device = self._device
         if device is not None and torch.device(device).type != "cpu":
             batch = _to_device(batch, device)
+        # TorchRLModule.forward_exploration / forward_inference only wrap these in
+        # eval mode, walking every submodule twice per call; this runner's module
+        # never trains, so it is put in eval mode once.
+        if module.training:
+            module.eval()
         with torch.no_grad():
             if explore:
-                out = module.forward_exploration(
+                out = module._forward_exploration(
                     batch, t=self._global_env_steps(env_ts)
                 )
             else:
-                out = module.forward_inference(batch)
+                out = module._forward_inference(batch)
         self._h = {k: v.detach().cpu() for k, v in out[Columns.STATE_OUT].items()}
         return out[Columns.ACTIONS].cpu().numpy().reshape(num, n)
 
