@@ -41,8 +41,13 @@ MPE_LEARNING = ("mappo", "mappo-rsp", "qmix", "qmix-rsp")
 MAPPO_THROUGHPUT = ("mappo", "mappo-rsp", "mappo-noid", "mappo-noshare")
 MAPPO_LEARNING = ("mappo-noid", "mappo", "mappo-noshare", "mappo-rsp")
 #: Which base each RSP variant's throughput is compared with.
-BASE_OF = {"mappo-rsp": "mappo", "qmix-rsp": "qmix", "qmix-rsp-sharedtrunk": "qmix"}
-QMIX_THROUGHPUT = ("qmix", "qmix-rsp", "qmix-rsp-sharedtrunk")
+BASE_OF = {
+    "mappo-rsp": "mappo",
+    "qmix-rsp": "qmix",
+    "qmix-rsp-grutrunk": "qmix",
+    "qmix-rsp-sharedtrunk": "qmix",
+}
+QMIX_THROUGHPUT = ("qmix", "qmix-rsp", "qmix-rsp-grutrunk", "qmix-rsp-sharedtrunk")
 
 
 def _available(names: tuple[str, ...]) -> list[str]:

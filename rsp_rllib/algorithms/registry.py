@@ -106,6 +106,16 @@ ALGORITHMS: dict[str, AlgoVariant] = {
             uses_beta=True,
         ),
         AlgoVariant(
+            "qmix-rsp-grutrunk",
+            "qmix",
+            "rsp-gru-trunk",
+            "QMIX-RSP with a second GRU as the individual trunk (about 0.7x QMIX's "
+            "speed; learns like the default on the built-in tasks, "
+            "results/qmix/rsp_trunk_kinds.md)",
+            lambda beta: QMIXConfig().rsp(individual_trunk="gru", **_rsp_kwargs(beta)),
+            uses_beta=True,
+        ),
+        AlgoVariant(
             "qmix-rsp-sharedtrunk",
             "qmix",
             "rsp-shared-trunk",

@@ -35,9 +35,10 @@ class RSPOptions:
         individual_hidden: Width of the individual trunk (QMIX: its GRU; MAPPO: each
             of its hidden layers); None = the shared network's width. A narrower
             trunk makes RSP cheaper (see the README's performance section).
-        individual_trunk: Kind of the individual trunk: "gru" (recurrent) or "mlp"
-            (feed-forward, no state); None = the kind of the shared network's trunk
-            (QMIX: GRU; MAPPO: its ``trunk`` setting).
+        individual_trunk: Kind of the individual trunk: "mlp" (feed-forward, no
+            state) or "gru" (recurrent); None = the base method's default: QMIX
+            "mlp" ([decision], see ``RSPRecurrentQNetwork``), MAPPO the kind of its
+            ``trunk`` setting.
     """
 
     beta: float = 0.01

@@ -12,8 +12,9 @@ agents are folded into the batch dimension and the GRU runs over T in one call.
   the agent-ID one-hot when ``agent_id_onehot`` (pymarl2's default).
 * :class:`RSPRecurrentQNetwork`: RSP's revised shared Q-network (Eq. 8),
   ``Q_a = (1 - g(o)) * Q_S(o) + g(o) * Q_I,a(o)``, with a shared Q-network of the
-  same shape as above, individual per-agent heads over one individual GRU trunk
-  (or the shared trunk), and a weight network g on the agent's observation.
+  same shape as above, individual per-agent heads over one individual trunk
+  (feed-forward by default, a GRU, or the shared trunk), and a weight network g on
+  the agent's observation.
 
 Both compute exactly the networks above, arranged for speed on small CPU batches:
 the agent-ID one-hot enters as an :class:`~rsp_rllib.nn.AgentEmbedding` (its
@@ -193,9 +194,17 @@ class RSPRecurrentQNetwork(nn.Module):
     * Q_S: the plain shared network (``RecurrentQNetwork``), fed the agent-ID
       one-hot when ``shared_agent_id`` (like the base method).
     * Q_I,a: one linear head per agent (head a only gets gradient from agent a's
-      rows) over an individual ``fc -> ReLU -> GRU`` trunk shared by all individual
-      heads; with ``share_trunk`` the heads sit on the shared network's GRU
-      features instead.
+      rows) over an individual trunk shared by all individual heads: by default
+      feed-forward, ``fc -> ReLU -> Linear -> ReLU``; ``individual_trunk="gru"``
+      makes it ``fc -> ReLU -> GRU`` like the shared one; with ``share_trunk`` the
+      heads sit on the shared network's GRU features instead.
+
+    [decision] The individual trunk is feed-forward by default. Memory stays in
+    the shared network, which Q_I,a only corrects (the gate g is memoryless too).
+    A second GRU costs as much as the shared one (the learner's GRU passes over
+    128 episodes dominate QMIX's update): QMIX-RSP ran at 0.66-0.71x QMIX's env
+    steps/s with it, against 0.84x feed-forward, and learned no better on the
+    built-in tasks over 3 seeds (results/qmix/rsp_trunk_kinds.md).
     * g: the weight network, an MLP (tanh hidden layers, sigmoid output) on the
       agent's raw observation, one scalar per row and timestep; ``gate=False``
       gives the Eq. 7 sum ``Q_S + Q_I,a`` (the "no weight network" ablation).
@@ -209,7 +218,8 @@ class RSPRecurrentQNetwork(nn.Module):
         share_trunk: Individual heads on the shared trunk.
         gate: Use the weight network (else the Eq. 7 sum).
         gate_hidden: Hidden widths of the weight network.
-        individual_hidden: GRU width of the individual trunk (``None``: ``hidden``).
+        individual_hidden: Width of the individual trunk (``None``: ``hidden``).
+        individual_trunk: "mlp" (feed-forward, no state) or "gru".
     """
 
     def __init__(
@@ -224,7 +234,7 @@ class RSPRecurrentQNetwork(nn.Module):
         gate: bool = True,
         gate_hidden: Sequence[int] = (32,),
         individual_hidden: int | None = None,
-        individual_trunk: str = "gru",
+        individual_trunk: str = "mlp",
     ) -> None:
         super().__init__()
         if individual_trunk not in INDIVIDUAL_TRUNKS:

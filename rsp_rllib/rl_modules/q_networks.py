@@ -31,7 +31,7 @@ Layouts:
 ``agent_id_onehot`` (True), ``epsilon_start`` (1.0), ``epsilon_finish`` (0.05),
 ``epsilon_anneal_steps`` (100_000), and for RSP ``gate`` ("learned" | "none"),
 ``gate_hidden`` ([32]), ``share_trunk`` (False), ``individual_hidden`` (None: the
-GRU width), ``individual_trunk`` (None = "gru", or "mlp": feed-forward, no state).
+GRU width), ``individual_trunk`` (None = "mlp": feed-forward, no state; or "gru").
 RLlib's ``DefaultModelConfig``
 keys are accepted and ignored.
 """
@@ -67,7 +67,7 @@ _DEFAULTS: dict[str, Any] = {
     "gate_hidden": [32],
     "share_trunk": False,
     "individual_hidden": None,  # None: same as "hidden".
-    "individual_trunk": None,  # None: "gru", the kind of the shared trunk.
+    "individual_trunk": None,  # None: "mlp" (see RSPRecurrentQNetwork).
 }
 _RLLIB_MODEL_KEYS = {f.name for f in dataclasses.fields(DefaultModelConfig)}
 _GATES = ("learned", "none")
@@ -270,7 +270,7 @@ class RSPRecurrentQModule(RecurrentQModule):
             gate=cfg["gate"] == "learned",
             gate_hidden=cfg["gate_hidden"],
             individual_hidden=cfg["individual_hidden"],
-            individual_trunk=cfg["individual_trunk"] or "gru",
+            individual_trunk=cfg["individual_trunk"] or "mlp",
         )
 
 

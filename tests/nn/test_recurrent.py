@@ -38,11 +38,16 @@ def test_agent_id_onehot_changes_outputs():
     torch.testing.assert_close(q[0], q[1])
 
 
-@pytest.mark.parametrize("share_trunk", [False, True])
-def test_rsp_network_mixes_shared_and_individual(share_trunk):
+@pytest.mark.parametrize(
+    ("share_trunk", "kind"), [(False, "mlp"), (False, "gru"), (True, "mlp")]
+)
+def test_rsp_network_mixes_shared_and_individual(share_trunk, kind):
     torch.manual_seed(0)
-    net = RSPRecurrentQNetwork(5, 4, 3, hidden=16, share_trunk=share_trunk)
-    assert (H_INDIVIDUAL in net.initial_state()) == (not share_trunk)
+    net = RSPRecurrentQNetwork(
+        5, 4, 3, hidden=16, share_trunk=share_trunk, individual_trunk=kind
+    )
+    # Only a GRU individual trunk has a state of its own.
+    assert (H_INDIVIDUAL in net.initial_state()) == (kind == "gru" and not share_trunk)
     obs = torch.randn(6, 3, 5)
     idx = torch.arange(3).repeat(2).unsqueeze(1).expand(6, 3)
     q, state, extra = net(obs, idx, _state(net, 6))
@@ -57,7 +62,9 @@ def test_rsp_network_mixes_shared_and_individual(share_trunk):
 
 def test_rsp_network_without_gate_sums():
     torch.manual_seed(0)
-    net = RSPRecurrentQNetwork(5, 4, 2, hidden=8, gate=False, shared_agent_id=False)
+    net = RSPRecurrentQNetwork(
+        5, 4, 2, hidden=8, gate=False, shared_agent_id=False, individual_trunk="gru"
+    )
     obs = torch.randn(2, 3, 5)
     idx = torch.zeros(2, 3, dtype=torch.long)
     q, _, extra = net(obs, idx, _state(net, 2))
@@ -98,7 +105,9 @@ def test_rsp_network_parts_each_read_their_block_of_the_fused_layer(share_trunk)
 
 
 def test_individual_trunk_width_is_configurable():
-    net = RSPRecurrentQNetwork(5, 4, 3, hidden=16, individual_hidden=8)
+    net = RSPRecurrentQNetwork(
+        5, 4, 3, hidden=16, individual_hidden=8, individual_trunk="gru"
+    )
     assert net.initial_state()[H_INDIVIDUAL].shape == (8,)
     q, state, _ = net(
         torch.randn(3, 2, 5),
@@ -112,7 +121,7 @@ def test_individual_trunk_width_is_configurable():
 
 def test_feed_forward_individual_trunk_is_memoryless():
     torch.manual_seed(0)
-    net = RSPRecurrentQNetwork(5, 4, 3, hidden=16, individual_trunk="mlp")
+    net = RSPRecurrentQNetwork(5, 4, 3, hidden=16)  # Default: feed-forward.
     assert set(net.initial_state()) == {H_SHARED}  # No individual GRU state.
     obs = torch.randn(6, 7, 5)
     idx = torch.arange(3).repeat(2).unsqueeze(1).expand(6, 7)

@@ -19,6 +19,7 @@ from rsp_rllib.algorithms.qmix import (
 )
 from rsp_rllib.algorithms.qmix.replay import JointEpisode
 from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
+from rsp_rllib.nn.recurrent import GRUTrunk
 
 MASKED = "tests.algorithms.qmix.toy_envs:masked_env"
 
@@ -389,10 +390,18 @@ def test_registry_variants(ray_start, name):
     finally:
         algo.stop()
     learner = result["learners"][C.SHARED_MODULE_ID]
-    with_gate = ("qmix-rsp", "qmix-rsp-nopref", "qmix-rsp-sharedtrunk")
+    with_gate = (
+        "qmix-rsp",
+        "qmix-rsp-grutrunk",
+        "qmix-rsp-nopref",
+        "qmix-rsp-sharedtrunk",
+    )
     assert (C.PREF_LOSS in learner) == (name in with_gate)
     rsp = algo.config.rsp_options
     assert (rsp is not None and rsp.share_trunk) == (name == "qmix-rsp-sharedtrunk")
+    net = algo.get_module(C.SHARED_MODULE_ID).net
+    gru_trunk = isinstance(getattr(net, "individual_trunk", None), GRUTrunk)
+    assert gru_trunk == (name == "qmix-rsp-grutrunk")
     mixer = algo.config.mixer
     assert mixer is (VDNMixer if name == "vdn" else QMixer)
     assert algo.config.agent_id_onehot == (name != "qmix-noid")
