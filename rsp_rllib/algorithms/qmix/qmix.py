@@ -55,6 +55,11 @@ from rsp_rllib.algorithms.qmix.replay import (
     EpisodeReplayBuffer,
     JointEpisode,
 )
+from rsp_rllib.algorithms.torch_threads import (
+    check_learner_threads,
+    default_learner_threads,
+    torch_threads,
+)
 from rsp_rllib.callbacks import RSPMetricsCallback
 from rsp_rllib.nn.mixers import Mixer, QMixer
 from rsp_rllib.rl_modules.q_networks import (
@@ -62,6 +67,15 @@ from rsp_rllib.rl_modules.q_networks import (
     RSPRecurrentQModule,
     SharedRecurrentQModule,
 )
+
+#: Tag of the sample requests in flight (``QMIXConfig.training(sample_ahead=True)``).
+_SAMPLE_TAG = "qmix_sample"
+
+
+def _sample_with_metrics(runner: Any) -> tuple[list[Any], Any]:
+    """Runs on a remote env runner: one sample and the metrics that go with it."""
+    return runner.sample(), runner.get_metrics()
+
 
 #: Agent-network modes: the plain shared network or RSP's revised shared one.
 SHARING_MODES = ("shared", "rsp")
@@ -130,6 +144,8 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         self.team_reward = "mean"
         self.time_limit_terminal = False
         self.checkpoint_replay = True
+        self.learner_threads = None
+        self.sample_ahead = True
         # Agent-network settings (``.sharing()`` / ``.rsp()``).
         self.sharing_mode = "shared"
         self.agent_id_onehot = True
@@ -162,6 +178,8 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         team_reward: str = NotProvided,
         time_limit_terminal: bool = NotProvided,
         checkpoint_replay: bool = NotProvided,
+        learner_threads: int | None = NotProvided,
+        sample_ahead: bool = NotProvided,
         **kwargs: Any,
     ) -> QMIXConfig:
         """QMIX's training settings (plus RLlib's: ``lr``, ``gamma``, ``grad_clip``).
@@ -192,6 +210,15 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             checkpoint_replay: Save the replay buffer's contents in checkpoints
                 (default True; False keeps checkpoints small, and a restored run
                 refills the buffer before it trains again).
+            learner_threads: Torch intra-op threads during gradient updates (the
+                samplers keep 1); None: the usable CPUs not sampling meanwhile
+                (``sample_ahead`` runners), at most 2. With a remote learner
+                (``num_learners=1``) they are set in its process.
+            sample_ahead: With remote env runners, start their next sample before
+                the updates, so that sampling and learning overlap; each sample
+                then comes from weights one iteration older ([decision] default
+                True: QMIX learns off-policy from a replay of 5000 episodes).
+                False: sample, then update, as pymarl does.
         """
         super().training(**kwargs)
         given = {
@@ -210,6 +237,8 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             "team_reward": team_reward,
             "time_limit_terminal": time_limit_terminal,
             "checkpoint_replay": checkpoint_replay,
+            "learner_threads": learner_threads,
+            "sample_ahead": sample_ahead,
         }
         for key, value in given.items():
             if value is not NotProvided:
@@ -302,6 +331,11 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             raise ValueError(
                 f"sharing mode {self.sharing_mode!r} and RSP options "
                 f"{self.rsp_options} disagree: use .rsp(...) / .rsp(enabled=False)"
+            )
+        check_learner_threads(self.learner_threads)
+        if not isinstance(self.sample_ahead, bool):
+            raise ValueError(
+                f"sample_ahead must be True or False, got {self.sample_ahead!r}"
             )
         if self.num_learners > 1:
             raise ValueError(
@@ -402,9 +436,18 @@ class QMIX(Algorithm):
 
     @override(Algorithm)
     def setup(self, config: Any) -> None:
-        # Small networks: extra intra-op threads only add overhead (measured).
+        # Sampling: small per-step batches, where extra intra-op threads only add
+        # overhead (measured); the updates get learner_threads (torch_threads).
         torch.set_num_threads(1)
         super().setup(config)
+        config = self.config
+        overlapping = config.num_env_runners if config.sample_ahead else 0
+        self._learner_threads = config.learner_threads or default_learner_threads(
+            busy=overlapping
+        )
+        if self.config.num_learners:  # A remote learner: set once in its process.
+            n = self._learner_threads
+            self.learner_group.foreach_learner(lambda _l: torch.set_num_threads(n))
         self.replay = EpisodeReplayBuffer(
             self.config.replay_capacity,
             team_reward=self.config.team_reward,
@@ -412,18 +455,23 @@ class QMIX(Algorithm):
         )
         self._agent_ids = self.config.get_agent_ids()
         self._updates_owed = 0.0
+        # Remote env runners with a sample request in flight (sample_ahead).
+        self._sampling: set[int] = set()
 
     @override(Algorithm)
     def training_step(self) -> None:
         config = self.config
         with self.metrics.log_time((TIMERS, ENV_RUNNER_SAMPLING_TIMER)):
-            episodes, runner_results = synchronous_parallel_sample(
-                worker_set=self.env_runner_group,
-                concat=True,
-                sample_timeout_s=config.sample_timeout_s,
-                _uses_new_env_runners=True,
-                _return_metrics=True,
-            )
+            if config.num_env_runners and config.sample_ahead:
+                episodes, runner_results = self._sample_ahead()
+            else:
+                episodes, runner_results = synchronous_parallel_sample(
+                    worker_set=self.env_runner_group,
+                    concat=True,
+                    sample_timeout_s=config.sample_timeout_s,
+                    _uses_new_env_runners=True,
+                    _return_metrics=True,
+                )
         self.metrics.aggregate(runner_results, key=ENV_RUNNER_RESULTS)
         if not episodes and config.num_env_runners:
             # No runner answered (failed, timed out, or being restarted): wait a
@@ -447,24 +495,61 @@ class QMIX(Algorithm):
             ),
             NUM_EPISODES_LIFETIME: self.replay.num_added,
         }
-        for _ in range(n_updates):
-            with self.metrics.log_time((TIMERS, REPLAY_BUFFER_SAMPLE_TIMER)):
-                batch = build_train_batch(
-                    self.replay.sample(config.train_batch_episodes),
-                    time_limit_terminal=config.time_limit_terminal,
-                )
-            with self.metrics.log_time((TIMERS, LEARNER_UPDATE_TIMER)):
-                learner_results = self.learner_group.update(
-                    batch=batch, timesteps=timesteps
-                )
-            self.metrics.aggregate(learner_results, key=LEARNER_RESULTS)
         if n_updates:
+            with torch_threads(self._learner_threads):
+                for _ in range(n_updates):
+                    self._update(timesteps)
             with self.metrics.log_time((TIMERS, SYNCH_WORKER_WEIGHTS_TIMER)):
                 self.env_runner_group.sync_weights(
                     from_worker_or_learner_group=self.learner_group,
                     policies=[C.SHARED_MODULE_ID],
                     inference_only=True,
                 )
+
+    def _sample_ahead(self) -> tuple[list[Any], list[Any]]:
+        """Collects the remote runners' samples and starts their next ones at once.
+
+        The next samples then run while this process updates the networks; the
+        weights synced after the updates reach each runner after its sample in
+        flight (an actor runs its calls in order), so a sample comes from the
+        weights of one iteration earlier than in synchronous sampling. Waits up
+        to ``sample_timeout_s`` for every runner in flight: with one runner, or
+        runners that all answer in time, the order of calls and data is the same
+        in every run.
+        """
+        group = self.env_runner_group
+        healthy = set(group.healthy_worker_ids())
+        self._sampling &= healthy  # A failed runner's request is gone with it.
+        self._start_samples(sorted(healthy - self._sampling))
+        ready = group.fetch_ready_async_reqs(
+            tags=_SAMPLE_TAG, timeout_seconds=self.config.sample_timeout_s
+        )
+        answered = [actor_id for actor_id, _ in ready]
+        self._sampling -= set(answered)
+        self._start_samples(sorted(set(answered) & set(group.healthy_worker_ids())))
+        episodes = [ep for _, (eps, _) in ready for ep in eps]
+        return episodes, [metrics for _, (_, metrics) in ready]
+
+    def _start_samples(self, actor_ids: list[int]) -> None:
+        if actor_ids:
+            self.env_runner_group.foreach_env_runner_async(
+                _sample_with_metrics, tag=_SAMPLE_TAG, remote_worker_ids=actor_ids
+            )
+            self._sampling |= set(actor_ids)
+
+    def _update(self, timesteps: dict[str, Any]) -> None:
+        """One gradient update on a batch sampled from the replay."""
+        config = self.config
+        with self.metrics.log_time((TIMERS, REPLAY_BUFFER_SAMPLE_TIMER)):
+            batch = build_train_batch(
+                self.replay.sample(config.train_batch_episodes),
+                time_limit_terminal=config.time_limit_terminal,
+            )
+        with self.metrics.log_time((TIMERS, LEARNER_UPDATE_TIMER)):
+            learner_results = self.learner_group.update(
+                batch=batch, timesteps=timesteps
+            )
+        self.metrics.aggregate(learner_results, key=LEARNER_RESULTS)
 
     @override(Algorithm)
     def get_state(self, *args: Any, **kwargs: Any) -> dict[str, Any]:

@@ -1,0 +1,53 @@
+"""Torch intra-op threads for the learner's updates.
+
+Sampling runs small per-step batches, where extra intra-op threads only add
+overhead; a learner update on a QMIX batch (128 episodes through a GRU) is large
+enough to use them. The driver's threads are raised for the updates only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+
+import torch
+
+#: [decision] default learner threads: the CPUs this process may use and nothing
+#: else does meanwhile, at most 2 (measured on 2 cores: QMIX's update 80 -> 60 ms
+#: with 2 threads; while a runner samples alongside, 2 threads made QMIX 1.5x
+#: slower than 1; more than 2 not measured).
+MAX_DEFAULT_LEARNER_THREADS = 2
+
+
+def default_learner_threads(busy: int = 0) -> int:
+    """``min(usable CPUs - busy, MAX_DEFAULT_LEARNER_THREADS)``, at least 1.
+
+    Args:
+        busy: CPUs that other work uses while the learner updates (env runners
+            sampling at the same time).
+    """
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # Not on Linux.
+        usable = os.cpu_count() or 1
+    return max(1, min(usable - busy, MAX_DEFAULT_LEARNER_THREADS))
+
+
+def check_learner_threads(value: object) -> None:
+    """Raises ValueError unless ``value`` is None or an int >= 1."""
+    if value is not None and not (
+        isinstance(value, int) and not isinstance(value, bool) and value >= 1
+    ):
+        raise ValueError(f"learner_threads must be None or an int >= 1, got {value!r}")
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Runs the body with ``torch.set_num_threads(n)``, then restores the count."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
