@@ -154,12 +154,15 @@ class QMixer(Mixer):
         )
 
     def mix(self, agent_qs: torch.Tensor, state: torch.Tensor | None) -> torch.Tensor:
+        # pymarl's bmm(q [N, 1, n], w1 [N, n, E]) and bmm(hidden, w2 [N, E, 1]),
+        # written as broadcast products and sums: the same numbers, and half the
+        # time of N tiny matmuls (fwd + bwd at N = 128 x 26, n = 3, E = 32).
         lead = agent_qs.shape[:-1]
-        q = agent_qs.reshape(-1, 1, self.n_agents)  # [N, 1, n]
+        q = agent_qs.reshape(-1, self.n_agents, 1)  # [N, n, 1]
         s = state.reshape(-1, self.state_dim)  # [N, S]
         w1 = self.hyper_w1(s).abs().view(-1, self.n_agents, self.embed_dim)
-        b1 = self.hyper_b1(s).view(-1, 1, self.embed_dim)
-        hidden = F.elu(torch.bmm(q, w1) + b1)  # [N, 1, embed]
-        w2 = self.hyper_w2(s).abs().view(-1, self.embed_dim, 1)
-        v = self.value(s).view(-1, 1, 1)
-        return (torch.bmm(hidden, w2) + v).view(lead)
+        b1 = self.hyper_b1(s)  # [N, E]
+        hidden = F.elu((q * w1).sum(1) + b1)  # [N, E]
+        w2 = self.hyper_w2(s).abs()  # [N, E]
+        v = self.value(s).squeeze(-1)  # [N]
+        return ((hidden * w2).sum(-1) + v).view(lead)

@@ -16,6 +16,23 @@ def test_qmixer_is_monotone_in_every_agent_q():
     assert (grad > 0).any()
 
 
+def test_qmixer_computes_pymarls_bmm_mixer():
+    """Same numbers as pymarl2's QMixer.forward (bmm over [B*T, 1, n])."""
+    torch.manual_seed(0)
+    mixer = QMixer(3, 6).double()
+    qs = torch.randn(5, 4, 3, dtype=torch.double)
+    state = torch.randn(5, 4, 6, dtype=torch.double)
+    q = qs.view(-1, 1, 3)
+    s = state.view(-1, 6)
+    w1 = torch.abs(mixer.hyper_w1(s)).view(-1, 3, 32)
+    b1 = mixer.hyper_b1(s).view(-1, 1, 32)
+    hidden = torch.nn.functional.elu(torch.bmm(q, w1) + b1)
+    w2 = torch.abs(mixer.hyper_w2(s)).view(-1, 32, 1)
+    v = mixer.value(s).view(-1, 1, 1)
+    expected = (torch.bmm(hidden, w2) + v).view(5, 4)
+    torch.testing.assert_close(mixer(qs, state), expected)
+
+
 def test_qmixer_bias_depends_on_state():
     torch.manual_seed(0)
     mixer = QMixer(2, 3)
