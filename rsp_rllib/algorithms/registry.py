@@ -101,7 +101,8 @@ ALGORITHMS: dict[str, AlgoVariant] = {
             "qmix-rsp",
             "qmix",
             "rsp",
-            "QMIX-RSP: revised shared Q-network + preference loss",
+            "QMIX-RSP: revised shared Q-network (feed-forward individual trunk) + "
+            "preference loss",
             lambda beta: QMIXConfig().rsp(**_rsp_kwargs(beta)),
             uses_beta=True,
         ),
