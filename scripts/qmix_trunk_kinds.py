@@ -27,6 +27,10 @@ VARIANTS = {
     "qmix": ("qmix", {}),
     "qmix-rsp-gru-trunk": ("qmix-rsp", {"individual_trunk": "gru"}),
     "qmix-rsp-mlp-trunk": ("qmix-rsp", {"individual_trunk": "mlp"}),
+    "qmix-rsp-mlp32-trunk": (
+        "qmix-rsp",
+        {"individual_trunk": "mlp", "individual_hidden": 32},
+    ),
 }
 
 

@@ -17,6 +17,7 @@ from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.utils.annotations import override
 
+from rsp_rllib.algorithms.allocator import tune_malloc
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
 from rsp_rllib.algorithms.wiring import LearnerFactory
 from rsp_rllib.callbacks import RSPMetricsCallback
@@ -218,4 +219,5 @@ class MAPPO(PPO):
     def setup(self, config: Any) -> None:
         # Small MARL networks: extra intra-op threads only add overhead (measured).
         torch.set_num_threads(1)
+        tune_malloc()
         super().setup(config)

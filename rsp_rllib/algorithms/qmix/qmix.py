@@ -47,6 +47,7 @@ from ray.rllib.utils.metrics import (
 )
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms.allocator import tune_malloc
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
 from rsp_rllib.algorithms.qmix.env_runner import QMIXEnvRunner
 from rsp_rllib.algorithms.qmix.qmix_learner import build_train_batch
@@ -70,6 +71,12 @@ from rsp_rllib.rl_modules.q_networks import (
 
 #: Tag of the sample requests in flight (``QMIXConfig.training(sample_ahead=True)``).
 _SAMPLE_TAG = "qmix_sample"
+
+
+def _tune_learner_process(threads: int) -> None:
+    """Runs in a remote learner's process: its torch threads and allocator."""
+    torch.set_num_threads(threads)
+    tune_malloc()
 
 
 def _sample_with_metrics(runner: Any) -> tuple[list[Any], Any]:
@@ -439,6 +446,7 @@ class QMIX(Algorithm):
         # Sampling: small per-step batches, where extra intra-op threads only add
         # overhead (measured); the updates get learner_threads (torch_threads).
         torch.set_num_threads(1)
+        tune_malloc()
         super().setup(config)
         config = self.config
         overlapping = config.num_env_runners if config.sample_ahead else 0
@@ -447,7 +455,7 @@ class QMIX(Algorithm):
         )
         if self.config.num_learners:  # A remote learner: set once in its process.
             n = self._learner_threads
-            self.learner_group.foreach_learner(lambda _l: torch.set_num_threads(n))
+            self.learner_group.foreach_learner(lambda _l: _tune_learner_process(n))
         self.replay = EpisodeReplayBuffer(
             self.config.replay_capacity,
             team_reward=self.config.team_reward,
