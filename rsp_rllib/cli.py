@@ -123,6 +123,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="actor trunk of MAPPO variants (default mlp)",
     )
+    t.add_argument(
+        "--checkpoint-every",
+        type=_pos_int,
+        default=None,
+        metavar="ITERS",
+        help="save the algorithm to OUT/checkpoint every ITERS iterations and at the "
+        "end (off by default)",
+    )
+    t.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from OUT/checkpoint (same algo, task and settings)",
+    )
     t.add_argument("--quiet", action="store_true", help="no per-iteration lines")
 
     from rsp_rllib.sweeps.cli import add_sweep_arguments
@@ -157,6 +170,25 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("list-tasks", help="registered tasks")
     sub.add_parser("list-algos", help="algorithm names and what they are")
     return p
+
+
+def _check_checkpoint_args(args: argparse.Namespace) -> None:
+    if (args.checkpoint_every or args.resume) and args.out is None:
+        raise ValueError(
+            "--checkpoint-every / --resume need --out (the checkpoint lives in "
+            "OUT/checkpoint)"
+        )
+    if args.resume:
+        from pathlib import Path
+
+        from rsp_rllib.train import CHECKPOINT_DIR
+
+        ckpt = Path(args.out) / CHECKPOINT_DIR
+        if not (ckpt.is_dir() or ckpt.with_name(CHECKPOINT_DIR + ".old").is_dir()):
+            raise FileNotFoundError(
+                f"--resume: no checkpoint at {str(ckpt)!r}; run without --resume to "
+                "start (with --checkpoint-every to write one)"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -214,13 +246,15 @@ def main(argv: list[str] | None = None) -> int:
         get_algorithm(args.algo)
         resolve_env(args.env)
         env_config = parse_env_config(args.env_config)
-    except (ValueError, argparse.ArgumentTypeError) as e:
+        _check_checkpoint_args(args)
+    except (ValueError, FileNotFoundError, argparse.ArgumentTypeError) as e:
         print(f"rsp-rllib: error: {e}", file=sys.stderr)
         return 2
 
     import ray
     import torch
 
+    from rsp_rllib.checkpoints import IncompatibleCheckpointError
     from rsp_rllib.train import run_training
 
     torch.set_num_threads(1)
@@ -238,7 +272,12 @@ def main(argv: list[str] | None = None) -> int:
             eval_every_steps=args.eval_every or None,
             trunk=args.trunk,
             verbose=not args.quiet,
+            checkpoint_every=args.checkpoint_every,
+            resume=args.resume,
         )
+    except IncompatibleCheckpointError as e:
+        print(f"rsp-rllib: error: --resume: {e}", file=sys.stderr)
+        return 2
     finally:
         if ray.is_initialized():
             ray.shutdown()

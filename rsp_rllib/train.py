@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -180,6 +181,8 @@ def run_training(
     eval_every_steps: int | None = 20_000,
     trunk: str | None = None,
     verbose: bool = True,
+    checkpoint_every: int | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Trains ``algo`` on ``env`` for at least ``steps`` env steps.
 
@@ -191,6 +194,14 @@ def run_training(
     Writes ``out/progress.parquet`` (one row per iteration, rewritten atomically
     after each one, so an interrupted run keeps what it did) and
     ``out/summary.json``. Returns the summary.
+
+    With ``checkpoint_every=N`` the algorithm is saved to ``out/checkpoint`` every N
+    iterations and at the end (written beside it, then swapped in, so a kill never
+    leaves half a checkpoint). ``resume=True`` continues from ``out/checkpoint``:
+    the config must match the checkpoint's structure
+    (``rsp_rllib.checkpoints.restore_algorithm``), progress rows after the
+    checkpoint's iteration are dropped and trained again, and ``steps`` counts from
+    the run's start. QMIX checkpoints hold the replay buffer (tens of MB).
     """
     import ray
 
@@ -209,6 +220,24 @@ def run_training(
         trunk=trunk,
     )
     out_dir = Path(out) if out is not None else None
+    if checkpoint_every is not None and not (
+        isinstance(checkpoint_every, int) and checkpoint_every >= 1
+    ):
+        raise ValueError(
+            f"checkpoint_every must be None or an int >= 1, got {checkpoint_every!r}"
+        )
+    if (checkpoint_every or resume) and out_dir is None:
+        raise ValueError(
+            "checkpoint_every / resume need out: the checkpoint lives in OUT/checkpoint"
+        )
+    ckpt_dir = None if out_dir is None else out_dir / CHECKPOINT_DIR
+    if resume:
+        _recover_swap(ckpt_dir)
+        if not ckpt_dir.is_dir():
+            raise FileNotFoundError(
+                f"resume: no checkpoint at {str(ckpt_dir)!r}; run without resume to "
+                "start, with checkpoint_every to write one"
+            )
     options = config.rsp_options
     eff_beta = None if options is None else options.beta
 
@@ -217,11 +246,21 @@ def run_training(
             ray.init()
         else:
             ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False)
-    algorithm = config.build_algo()
     rows: list[dict[str, Any]] = []
     train_time = 0.0
+    i = 0
+    if resume:
+        from rsp_rllib.checkpoints import restore_algorithm
+
+        algorithm = restore_algorithm(ckpt_dir, config)
+        i = int(algorithm.iteration)
+        rows = _rows_before(out_dir / "progress.parquet", i)
+        train_time = float(rows[-1]["time_s"]) if rows else 0.0
+        if verbose:
+            print(f"resumed from {ckpt_dir} at iteration {i}", flush=True)
+    else:
+        algorithm = config.build_algo()
     try:
-        i = 0
         while True:
             t0 = time.perf_counter()
             result = algorithm.train()
@@ -242,6 +281,8 @@ def run_training(
                     out_dir / "progress.parquet",
                 )
             i += 1
+            if checkpoint_every and (done >= steps or i % checkpoint_every == 0):
+                save_checkpoint(algorithm, ckpt_dir)
             if done >= steps:
                 break
         if eval_every_steps is not None and rows[-1]["eval_num_episodes"] is None:
@@ -281,6 +322,49 @@ def run_training(
             out_dir / "summary.json", json.dumps(summary, indent=2).encode()
         )
     return summary
+
+
+#: Sub-folder of ``out`` that holds the run's checkpoint.
+CHECKPOINT_DIR = "checkpoint"
+_RUN_COLUMNS = ("algo", "variant", "env", "seed", "beta")
+
+
+def save_checkpoint(algorithm: Any, path: Path) -> None:
+    """Saves ``algorithm`` to ``path`` without ever leaving a partial checkpoint
+    there: written to ``path.tmp``, then swapped in (the previous one is ``path.old``
+    for the instant between the two renames; ``_recover_swap`` finishes a swap that
+    a kill interrupted)."""
+    tmp = path.with_name(path.name + ".tmp")
+    old = path.with_name(path.name + ".old")
+    for stale in (tmp, old):
+        if stale.exists():
+            shutil.rmtree(stale)
+    algorithm.save_to_path(str(tmp))
+    if path.exists():
+        path.rename(old)
+    tmp.rename(path)
+    if old.exists():
+        shutil.rmtree(old)
+
+
+def _recover_swap(path: Path) -> None:
+    old = path.with_name(path.name + ".old")
+    if not path.exists() and old.is_dir():
+        old.rename(path)
+
+
+def _rows_before(progress: Path, iteration: int) -> list[dict[str, Any]]:
+    """The progress rows of iterations before ``iteration`` (none if no file)."""
+    if not progress.exists():
+        return []
+    df = pd.read_parquet(progress)
+    df = df[df["iteration"] < iteration].drop(columns=list(_RUN_COLUMNS))
+    rows = df.to_dict("records")
+    return [{k: (None if _is_nan(v) else v) for k, v in r.items()} for r in rows]
+
+
+def _is_nan(v: Any) -> bool:
+    return isinstance(v, float) and math.isnan(v)
 
 
 def _frame(rows, algo, variant, env, seed, beta) -> pd.DataFrame:
