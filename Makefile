@@ -47,11 +47,13 @@ format: $(STAMP)
 	$(BIN)/ruff format rsp_rllib tests tuned_examples tune_sweeps
 	$(BIN)/ruff check --fix rsp_rllib tests tuned_examples tune_sweeps
 
+# PYTHONHASHSEED=0: RLlib orders PPO's train batch by iterating a set, so only a
+# fixed hash seed makes a run's numbers repeat across processes (README, Reliability).
 demo: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.demo --out demo_out
+	PYTHONHASHSEED=0 OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.demo --out demo_out
 
 bench: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.bench --out $(BENCH_OUT)
+	PYTHONHASHSEED=0 OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.bench --out $(BENCH_OUT)
 
 # The ablation smoke sweep (minutes) and its report, under SWEEP_STORAGE. A second
 # call resumes it (nothing left to run: it only collects and reports again).
