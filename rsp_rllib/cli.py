@@ -181,13 +181,12 @@ def _check_checkpoint_args(args: argparse.Namespace) -> None:
     if args.resume:
         from pathlib import Path
 
-        from rsp_rllib.train import CHECKPOINT_DIR
+        from rsp_rllib.train import CHECKPOINT_DIR, resumable_checkpoint
 
-        ckpt = Path(args.out) / CHECKPOINT_DIR
-        if not (ckpt.is_dir() or ckpt.with_name(CHECKPOINT_DIR + ".old").is_dir()):
+        if resumable_checkpoint(Path(args.out)) is None:
             raise FileNotFoundError(
-                f"--resume: no checkpoint at {str(ckpt)!r}; run without --resume to "
-                "start (with --checkpoint-every to write one)"
+                f"--resume: no checkpoint at {str(Path(args.out) / CHECKPOINT_DIR)!r}; "
+                "run without --resume to start (with --checkpoint-every to write one)"
             )
 
 

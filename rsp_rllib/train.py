@@ -232,8 +232,7 @@ def run_training(
         )
     ckpt_dir = None if out_dir is None else out_dir / CHECKPOINT_DIR
     if resume:
-        _recover_swap(ckpt_dir)
-        if not ckpt_dir.is_dir():
+        if resumable_checkpoint(out_dir) is None:
             raise FileNotFoundError(
                 f"resume: no checkpoint at {str(ckpt_dir)!r}; run without resume to "
                 "start, with checkpoint_every to write one"
@@ -332,8 +331,8 @@ _RUN_COLUMNS = ("algo", "variant", "env", "seed", "beta")
 def save_checkpoint(algorithm: Any, path: Path) -> None:
     """Saves ``algorithm`` to ``path`` without ever leaving a partial checkpoint
     there: written to ``path.tmp``, then swapped in (the previous one is ``path.old``
-    for the instant between the two renames; ``_recover_swap`` finishes a swap that
-    a kill interrupted)."""
+    for the instant between the two renames; ``resumable_checkpoint`` finishes a
+    swap that a kill interrupted)."""
     tmp = path.with_name(path.name + ".tmp")
     old = path.with_name(path.name + ".old")
     for stale in (tmp, old):
@@ -347,10 +346,14 @@ def save_checkpoint(algorithm: Any, path: Path) -> None:
         shutil.rmtree(old)
 
 
-def _recover_swap(path: Path) -> None:
+def resumable_checkpoint(out_dir: Path) -> Path | None:
+    """``out_dir/checkpoint`` if there is one to resume from, else None; first
+    finishes a checkpoint swap that a kill interrupted (see ``save_checkpoint``)."""
+    path = out_dir / CHECKPOINT_DIR
     old = path.with_name(path.name + ".old")
     if not path.exists() and old.is_dir():
         old.rename(path)
+    return path if path.is_dir() else None
 
 
 def _rows_before(progress: Path, iteration: int) -> list[dict[str, Any]]:
@@ -359,12 +362,8 @@ def _rows_before(progress: Path, iteration: int) -> list[dict[str, Any]]:
         return []
     df = pd.read_parquet(progress)
     df = df[df["iteration"] < iteration].drop(columns=list(_RUN_COLUMNS))
-    rows = df.to_dict("records")
-    return [{k: (None if _is_nan(v) else v) for k, v in r.items()} for r in rows]
-
-
-def _is_nan(v: Any) -> bool:
-    return isinstance(v, float) and math.isnan(v)
+    # Missing values back to None, as the rows of a run in progress hold them.
+    return df.astype(object).where(df.notna(), None).to_dict("records")
 
 
 def _frame(rows, algo, variant, env, seed, beta) -> pd.DataFrame:

@@ -48,8 +48,7 @@ def run(task: str, variant: str, seed: int, steps: int, every: int) -> dict:
             done = algo.train()["env_runners"]["num_env_steps_sampled_lifetime"]
             if done >= next_eval:
                 eps = algo.env_runner.sample(num_episodes=32, explore=False)
-                # Team return: every agent gets the team reward: the mean over agents.
-                ret = float(np.mean([e.rewards.mean(1).sum() for e in eps]))
+                ret = float(np.mean([e.team_rewards("mean").sum() for e in eps]))
                 evals.append([next_eval, ret])
                 print(f"{task} {variant} seed {seed} @ {done}: greedy {ret:.2f}")
                 next_eval += every

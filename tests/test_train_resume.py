@@ -7,7 +7,7 @@ import pytest
 
 from rsp_rllib.checkpoints import IncompatibleCheckpointError
 from rsp_rllib.cli import main
-from rsp_rllib.train import CHECKPOINT_DIR, _recover_swap, run_training
+from rsp_rllib.train import CHECKPOINT_DIR, resumable_checkpoint, run_training
 
 TASK = "builtin/same_action"
 
@@ -75,5 +75,5 @@ def test_an_interrupted_swap_is_finished_on_resume(tmp_path):
     old = tmp_path / (CHECKPOINT_DIR + ".old")
     old.mkdir()
     (old / "marker").write_text("x")
-    _recover_swap(tmp_path / CHECKPOINT_DIR)
+    assert resumable_checkpoint(tmp_path) == tmp_path / CHECKPOINT_DIR
     assert (tmp_path / CHECKPOINT_DIR / "marker").read_text() == "x"

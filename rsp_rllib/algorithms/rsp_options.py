@@ -7,9 +7,9 @@ import math
 from typing import Any
 
 from rsp_rllib import constants as C
+from rsp_rllib.nn.recurrent import INDIVIDUAL_TRUNKS
 
 GATES = ("learned", "none")
-INDIVIDUAL_TRUNKS = ("gru", "mlp")
 
 
 @dataclasses.dataclass(frozen=True)
