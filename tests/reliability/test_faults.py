@@ -56,6 +56,26 @@ def _spy_mappo(algo) -> list:
     return seen
 
 
+def _three_failures_dropped(config, spy, log_dir) -> list:
+    """Trains 3 iterations of a config whose env fails 3 times (``max_faults=3``);
+    checks that every failure was counted and that no step of a broken episode was
+    trained on (``spy(algo)`` lists the fault tags of the steps trained on).
+    Returns the results."""
+    algo = config.build_algo()
+    try:
+        seen = spy(algo)
+        results = [algo.train() for _ in range(3)]
+    finally:
+        algo.stop()
+    faults = read_faults(log_dir)
+    assert len(faults) == 3, faults
+    assert results[-1]["env_runners"]["num_env_step_failures"] == 3
+    assert results[-1]["training_iteration"] == 3
+    broken = {f["tag"] for f in faults}
+    assert seen and not broken & set(seen)
+    return results
+
+
 def test_faulty_env_raises_and_records(tmp_path):
     env = make_faulty_env(
         {"task": "builtin/same_action", "raise_prob": 1.0, "log_dir": str(tmp_path)}
@@ -87,19 +107,8 @@ def test_mappo_recreates_a_failed_env_and_drops_its_episode(ray_start, tmp_path)
     # have reached the learner (with truncated chunks, the chunks returned before
     # the fault are valid data and are trained on, as RLlib does).
     config.env_runners(batch_mode="complete_episodes")
-    algo = config.build_algo()
-    try:
-        seen = _spy_mappo(algo)
-        results = [algo.train() for _ in range(3)]
-    finally:
-        algo.stop()
-    faults = read_faults(tmp_path)
-    assert len(faults) == 3, faults
-    assert results[-1]["env_runners"]["num_env_step_failures"] == 3
-    assert results[-1]["training_iteration"] == 3
+    results = _three_failures_dropped(config, _spy_mappo, tmp_path)
     assert results[-1]["num_env_steps_sampled_lifetime"] >= 1500
-    broken = {f["tag"] for f in faults}
-    assert seen and not broken & set(seen)
 
 
 def _spy_replay(algo) -> list:
@@ -123,18 +132,7 @@ def test_qmix_local_runner_recreates_a_failed_env_and_drops_its_episodes(
     config = _faulty_config(
         "qmix-rsp", tmp_path, raise_prob=0.01, max_faults=3
     ).fault_tolerance(restart_failed_sub_environments=True)
-    algo = config.build_algo()
-    try:
-        seen = _spy_replay(algo)
-        results = [algo.train() for _ in range(3)]
-    finally:
-        algo.stop()
-    faults = read_faults(tmp_path)
-    assert len(faults) == 3, faults
-    assert results[-1]["env_runners"]["num_env_step_failures"] == 3
-    assert results[-1]["training_iteration"] == 3
-    broken = {f["tag"] for f in faults}
-    assert seen and not broken & set(seen)
+    _three_failures_dropped(config, _spy_replay, tmp_path)
 
 
 def test_qmix_local_runner_without_restart_names_the_option(ray_start, tmp_path):
