@@ -264,12 +264,17 @@ def summarize_runs(
     return summaries
 
 
-def _merge(path: Path, new: pd.DataFrame) -> pd.DataFrame:
-    """``new`` plus the rows of ``path`` (if any) for tasks not in ``new``."""
+def _merge(path: Path, new: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    """``new`` plus the rows of ``path`` (if any) whose ``keys`` ``new`` lacks.
+
+    A run of some algorithms on a task keeps the earlier rows of the others (each
+    row's ``ratio_to_base`` stays that of the run that measured it).
+    """
     if not path.exists():
         return new
     old = pd.read_csv(path)
-    keep = old[~old["env"].isin(set(new["env"]))]
+    measured = pd.MultiIndex.from_frame(new[keys])
+    keep = old[~pd.MultiIndex.from_frame(old[keys]).isin(measured)]
     return pd.concat([keep, new], ignore_index=True)
 
 
@@ -331,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     if not args.skip_raw:
         raw = raw_throughput(args.tasks, args.seconds, args.seed)
-        raw = _merge(out / "raw_throughput.csv", raw)
+        raw = _merge(out / "raw_throughput.csv", raw, ["env", "measure"])
         atomic_write_bytes(out / "raw_throughput.csv", raw.to_csv(index=False).encode())
     if not args.skip_train:
         from rsp_rllib.bench import throughput
@@ -343,7 +348,9 @@ def main(argv: list[str] | None = None) -> int:
             tp = throughput(args.tasks, algos, (0,), args.rounds, seed=args.seed)
         finally:
             ray.shutdown()
-        tp = _merge(out / "train_throughput.csv", tp)
+        tp = _merge(
+            out / "train_throughput.csv", tp, ["env", "algo", "num_env_runners"]
+        )
         atomic_write_bytes(
             out / "train_throughput.csv", tp.to_csv(index=False).encode()
         )

@@ -24,18 +24,34 @@ def test_wrapped_steps_per_second_runs_the_wrapper():
         bt.wrapped_steps_per_second("builtin/same_action", 0.0)
 
 
-def test_merge_replaces_only_the_measured_tasks(tmp_path):
-    path = tmp_path / "raw.csv"
+def test_merge_replaces_only_the_measured_rows(tmp_path):
+    path = tmp_path / "train.csv"
     pd.DataFrame(
-        {"env": ["grf/a", "smax/b"], "measure": ["x", "x"], "env_steps_per_s": [1, 2]}
+        {
+            "env": ["grf/a", "smax/b", "smax/b", "smax/b"],
+            "algo": ["qmix", "qmix", "mappo", "qmix"],
+            "num_env_runners": [0, 0, 0, 1],
+            "env_steps_per_s": [1, 2, 3, 4],
+        }
     ).to_csv(path, index=False)
-    new = pd.DataFrame({"env": ["smax/b"], "measure": ["x"], "env_steps_per_s": [5]})
-    merged = bt._merge(path, new)
-    assert sorted(zip(merged["env"], merged["env_steps_per_s"], strict=True)) == [
-        ("grf/a", 1),
-        ("smax/b", 5),
+    new = pd.DataFrame(
+        {
+            "env": ["smax/b"],
+            "algo": ["qmix"],
+            "num_env_runners": [0],
+            "env_steps_per_s": [5],
+        }
+    )
+    keys = ["env", "algo", "num_env_runners"]
+    merged = bt._merge(path, new, keys)
+    # The same task's other algorithms and runner counts stay.
+    assert sorted(merged[[*keys, "env_steps_per_s"]].itertuples(index=False)) == [
+        ("grf/a", "qmix", 0, 1),
+        ("smax/b", "mappo", 0, 3),
+        ("smax/b", "qmix", 0, 5),
+        ("smax/b", "qmix", 1, 4),
     ]
-    assert bt._merge(tmp_path / "missing.csv", new).equals(new)
+    assert bt._merge(tmp_path / "missing.csv", new, keys).equals(new)
 
 
 def _fake_run(root, algo: str, seed: int, finished: bool = True) -> None:
