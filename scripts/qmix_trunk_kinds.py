@@ -1,13 +1,18 @@
-"""QMIX-RSP's individual trunk, GRU vs feed-forward: greedy return over seeds.
+"""QMIX variants (RSP's individual trunk, remote env runners): greedy return over seeds.
 
     python scripts/qmix_trunk_kinds.py --out results/qmix/rsp_trunk_kinds \
         --tasks builtin/distinct_roles,builtin/same_action --seeds 0,1,2 \
         --steps 15000 --eval-every 5000
 
-One run per (task, variant, seed), 0 env runners; every ``--eval-every`` env steps
-a greedy evaluation of 32 episodes (``env_runner.sample(num_episodes=32,
-explore=False)``). Rows go to ``OUT.jsonl`` as each run ends (a killed sweep keeps
-its finished runs and resumes after them); ``OUT.md`` is the mean +- std table.
+One run per (task, variant, seed), 0 env runners unless the variant names some
+(then QMIX samples ahead, its default); every ``--eval-every`` env steps a greedy
+evaluation of 32 episodes: on the training env runner (``env_runner.sample(
+num_episodes=32, explore=False)``; the trunk-kind variants) or, for the variants
+named "evaluate", on RLlib's separate evaluation env runner (``algo.evaluate()``,
+as ``rsp-rllib train`` does; a remote training runner leaves the local one
+without an env). Rows go to
+``OUT.jsonl`` as each run ends (a killed sweep keeps its finished runs and resumes
+after them); ``OUT.md`` is the mean +- std table.
 """
 
 from __future__ import annotations
@@ -20,26 +25,52 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import get_algorithm
 from rsp_rllib.files import atomic_write_bytes
+from rsp_rllib.train import EVAL_EPISODES
 
+#: name -> (registered algorithm, RSP options, remote env runners).
 VARIANTS = {
-    "qmix": ("qmix", {}),
-    "qmix-rsp-gru-trunk": ("qmix-rsp", {"individual_trunk": "gru"}),
-    "qmix-rsp-mlp-trunk": ("qmix-rsp", {"individual_trunk": "mlp"}),
+    "qmix": ("qmix", {}, 0),
+    "qmix-rsp-gru-trunk": ("qmix-rsp", {"individual_trunk": "gru"}, 0),
+    "qmix-rsp-mlp-trunk": ("qmix-rsp", {"individual_trunk": "mlp"}, 0),
     "qmix-rsp-mlp32-trunk": (
         "qmix-rsp",
         {"individual_trunk": "mlp", "individual_hidden": 32},
+        0,
     ),
+    "qmix-0-runners-evaluate": ("qmix", {}, 0),
+    "qmix-1-runner-evaluate": ("qmix", {}, 1),
+    "qmix-rsp-0-runners-evaluate": ("qmix-rsp", {}, 0),
+    "qmix-rsp-1-runner-evaluate": ("qmix-rsp", {}, 1),
 }
 
 
+def _greedy_return(algo, evaluate: bool) -> float:
+    if evaluate:
+        er = algo.evaluate()["env_runners"]
+        return float(er[C.TEAM_RETURN_MEAN])
+    eps = algo.env_runner.sample(num_episodes=32, explore=False)
+    return float(np.mean([e.team_rewards("mean").sum() for e in eps]))
+
+
 def run(task: str, variant: str, seed: int, steps: int, every: int) -> dict:
-    algo_name, rsp = VARIANTS[variant]
+    algo_name, rsp, runners = VARIANTS[variant]
+    evaluate = variant.endswith("-evaluate")
     cfg = get_algorithm(algo_name).build(None).task(task).debugging(seed=seed)
     if rsp:
         cfg.rsp(**rsp)
-    cfg.env_runners(num_env_runners=0)
+    cfg.env_runners(num_env_runners=runners)
+    if evaluate:
+        # Evaluated by hand below; the interval only makes RLlib build the runner.
+        cfg.evaluation(
+            evaluation_interval=10**9,
+            evaluation_duration=EVAL_EPISODES,
+            evaluation_duration_unit="episodes",
+            evaluation_num_env_runners=0,
+            evaluation_config={"explore": False},
+        )
     algo = cfg.build_algo()
     t0 = time.perf_counter()
     evals, done, next_eval = [], 0, every
@@ -47,8 +78,7 @@ def run(task: str, variant: str, seed: int, steps: int, every: int) -> dict:
         while done < steps:
             done = algo.train()["env_runners"]["num_env_steps_sampled_lifetime"]
             if done >= next_eval:
-                eps = algo.env_runner.sample(num_episodes=32, explore=False)
-                ret = float(np.mean([e.team_rewards("mean").sum() for e in eps]))
+                ret = _greedy_return(algo, evaluate)
                 evals.append([next_eval, ret])
                 print(f"{task} {variant} seed {seed} @ {done}: greedy {ret:.2f}")
                 next_eval += every
