@@ -106,7 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="keyword arguments for the task's factory",
     )
     t.add_argument(
-        "--num-env-runners", type=_int_at_least(0, "--num-env-runners"), default=0
+        "--num-env-runners",
+        type=_int_at_least(0, "--num-env-runners"),
+        default=None,
+        help="remote env runners (default: 1 for QMIX variants on 2+ CPUs, whose "
+        "sampling then overlaps the updates; 0 for MAPPO)",
     )
     t.add_argument("--num-envs-per-env-runner", type=_pos_int, default=None)
     t.add_argument(

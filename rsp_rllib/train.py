@@ -123,6 +123,24 @@ def configure_evaluation(config: Any, eval_every_steps: int) -> Any:
     )
 
 
+def default_num_env_runners(config: Any) -> int:
+    """Remote env runners of a run that does not choose: 1 for QMIX with 2+ CPUs.
+
+    [decision] QMIX samples ahead with remote runners (its next sample runs on
+    another core while the driver updates), so one runner makes it faster on any
+    machine with a second core: MPE simple_spread on 2 cores, 727 -> 1076 env
+    steps/s (results/bench/throughput.csv), with the same learning over 3 seeds
+    (results/qmix/rsp_trunk_kinds.md, rsp_trunk_kinds_mpe.md). MAPPO samples and
+    updates in turn, and one runner made it slower there (1183 -> 961): 0.
+    """
+    from rsp_rllib.algorithms.qmix import QMIXConfig
+    from rsp_rllib.algorithms.torch_threads import usable_cpus
+
+    if isinstance(config, QMIXConfig) and config.sample_ahead and usable_cpus() >= 2:
+        return 1
+    return 0
+
+
 def build_config(
     *,
     algo: str,
@@ -130,7 +148,7 @@ def build_config(
     seed: int,
     beta: float | None = None,
     env_config: dict[str, Any] | None = None,
-    num_env_runners: int = 0,
+    num_env_runners: int | None = None,
     num_envs_per_env_runner: int | None = None,
     eval_every_steps: int | None = 20_000,
     trunk: str | None = None,
@@ -143,7 +161,8 @@ def build_config(
         seed: Seed.
         beta: Preference-loss weight (RSP variants only; None = the default).
         env_config: Keyword arguments of the task's factory.
-        num_env_runners: Remote env runners (0 = sample in the algorithm's process).
+        num_env_runners: Remote env runners (0 = sample in the algorithm's process;
+            None = ``default_num_env_runners``).
         num_envs_per_env_runner: Vectorized envs per runner (None = the default).
         eval_every_steps: Greedy evaluation interval in env steps (None = off).
         trunk: Actor trunk of MAPPO variants ("mlp" / "gru"; None = the default).
@@ -159,6 +178,8 @@ def build_config(
         if not hasattr(config, "network"):
             raise ValueError(f"--trunk applies to MAPPO variants only, not {algo!r}")
         config.network(trunk=trunk)
+    if num_env_runners is None:
+        num_env_runners = default_num_env_runners(config)
     config.env_runners(num_env_runners=num_env_runners)
     if num_envs_per_env_runner is not None:
         config.env_runners(num_envs_per_env_runner=num_envs_per_env_runner)
@@ -176,7 +197,7 @@ def run_training(
     out: str | os.PathLike | None,
     beta: float | None = None,
     env_config: dict[str, Any] | None = None,
-    num_env_runners: int = 0,
+    num_env_runners: int | None = None,
     num_envs_per_env_runner: int | None = None,
     eval_every_steps: int | None = 20_000,
     trunk: str | None = None,
@@ -219,6 +240,7 @@ def run_training(
         eval_every_steps=eval_every_steps,
         trunk=trunk,
     )
+    num_env_runners = config.num_env_runners
     out_dir = Path(out) if out is not None else None
     if checkpoint_every is not None and not (
         isinstance(checkpoint_every, int) and checkpoint_every >= 1
@@ -245,6 +267,12 @@ def run_training(
             ray.init()
         else:
             ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False)
+    if verbose:
+        print(
+            f"{algo} on {env}: {num_env_runners} remote env runner(s), "
+            f"{steps} env steps",
+            flush=True,
+        )
     rows: list[dict[str, Any]] = []
     train_time = 0.0
     i = 0

@@ -20,6 +20,14 @@ import torch
 MAX_DEFAULT_LEARNER_THREADS = 2
 
 
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # Not on Linux.
+        return os.cpu_count() or 1
+
+
 def default_learner_threads(busy: int = 0) -> int:
     """``min(usable CPUs - busy, MAX_DEFAULT_LEARNER_THREADS)``, at least 1.
 
@@ -27,11 +35,7 @@ def default_learner_threads(busy: int = 0) -> int:
         busy: CPUs that other work uses while the learner updates (env runners
             sampling at the same time).
     """
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:  # Not on Linux.
-        usable = os.cpu_count() or 1
-    return max(1, min(usable - busy, MAX_DEFAULT_LEARNER_THREADS))
+    return max(1, min(usable_cpus() - busy, MAX_DEFAULT_LEARNER_THREADS))
 
 
 def check_learner_threads(value: object) -> None:

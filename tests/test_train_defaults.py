@@ -1,0 +1,58 @@
+"""Choices `rsp-rllib train` / `run_training` make when the user does not."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rsp_rllib.algorithms import torch_threads
+from rsp_rllib.train import build_config, default_num_env_runners
+
+REPO = Path(__file__).resolve().parents[1]
+TASK = "builtin/same_action"
+
+
+@pytest.mark.parametrize(
+    ("algo", "cpus", "expected"),
+    [
+        ("qmix", 2, 1),
+        ("qmix-rsp", 16, 1),
+        ("qmix", 1, 0),  # No second core to sample on.
+        ("mappo", 2, 0),
+        ("mappo-rsp", 16, 0),
+    ],
+)
+def test_default_env_runners(monkeypatch, algo, cpus, expected):
+    monkeypatch.setattr(torch_threads, "usable_cpus", lambda: cpus)
+    config = build_config(algo=algo, env=TASK, seed=0)
+    assert config.num_env_runners == expected
+    assert default_num_env_runners(config) == expected
+    # A count the user gives is kept.
+    assert (
+        build_config(algo=algo, env=TASK, seed=0, num_env_runners=0).num_env_runners
+        == 0
+    )
+
+
+def test_qmix_without_sample_ahead_defaults_to_no_runner(monkeypatch):
+    monkeypatch.setattr(torch_threads, "usable_cpus", lambda: 2)
+    config = build_config(algo="qmix", env=TASK, seed=0)
+    config.training(sample_ahead=False)
+    assert default_num_env_runners(config) == 0
+
+
+def test_cli_qmix_trains_with_one_runner_by_default(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable, "-m", "rsp_rllib.cli", "train", "--algo", "qmix",
+            "--env", TASK, "--env-config", "episode_len=5", "--steps", "400",
+            "--eval-every", "0", "--out", str(tmp_path),
+        ],
+        cwd=REPO, capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "qmix on builtin/same_action: 1 remote env runner(s)" in proc.stdout
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["num_env_runners"] == 1 and summary["env_steps"] >= 400
