@@ -12,6 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+from ray.rllib.utils.metrics import (
+    ENV_RUNNER_RESULTS,
+    EVALUATION_RESULTS,
+    NUM_EPISODES_LIFETIME,
+)
 
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import get_algorithm
@@ -30,9 +35,32 @@ def _num(x: Any) -> float | None:
 EVAL_EPISODES = 32
 
 
-def eval_metrics(result: dict[str, Any]) -> dict[str, float | None]:
-    """Greedy-evaluation metrics of a result (all None if it has no evaluation)."""
-    er = (result.get("evaluation") or {}).get("env_runners") or {}
+def evaluation_episodes(algorithm: Any) -> float:
+    """Greedy-evaluation episodes ``algorithm`` has played in all (0 before any).
+
+    RLlib's results repeat the last evaluation's metrics in every later iteration
+    (its metrics logger keeps them), and the ``num_episodes_lifetime`` they report
+    is not the running total; this count from the logger is. An iteration
+    evaluated iff the count grew over it.
+    """
+    key = (EVALUATION_RESULTS, ENV_RUNNER_RESULTS, NUM_EPISODES_LIFETIME)
+    try:
+        return float(algorithm.metrics.peek(key))
+    except KeyError:  # No evaluation yet (peek's default does not cover parents).
+        return 0.0
+
+
+def eval_metrics(
+    result: dict[str, Any], *, fresh: bool = True
+) -> dict[str, float | None]:
+    """Greedy-evaluation metrics of a result (all None if it has no evaluation).
+
+    Args:
+        result: ``algo.train()``'s result, or ``{"evaluation": algo.evaluate()}``.
+        fresh: False when this iteration did not evaluate (see
+            ``evaluation_episodes``): the repeated metrics are dropped.
+    """
+    er = ((result.get("evaluation") or {}).get("env_runners") or {}) if fresh else {}
     return {
         "eval_episode_return_mean": _num(er.get(C.TEAM_RETURN_MEAN)),
         "eval_rsa_mean": _num(er.get(C.RSA_EPISODE_MEAN)),
@@ -41,8 +69,14 @@ def eval_metrics(result: dict[str, Any]) -> dict[str, float | None]:
     }
 
 
-def flatten_result(result: dict[str, Any]) -> dict[str, float | None]:
-    """The per-iteration metrics this project reports, from ``algo.train()``."""
+def flatten_result(
+    result: dict[str, Any], *, eval_fresh: bool = True
+) -> dict[str, float | None]:
+    """The per-iteration metrics this project reports, from ``algo.train()``.
+
+    ``eval_fresh=False`` drops the evaluation metrics RLlib repeats from an earlier
+    iteration (``eval_metrics``).
+    """
     er = result.get("env_runners", {})
     row: dict[str, float | None] = {
         "env_steps": _num(result.get("num_env_steps_sampled_lifetime")),
@@ -54,7 +88,7 @@ def flatten_result(result: dict[str, Any]) -> dict[str, float | None]:
         "obs_similarity_mean": _num(er.get(C.OBS_SIM_MEAN)),
         "win_rate": _num(er.get(C.WIN_RATE)),
         "num_episodes": _num(er.get("num_episodes")),
-        **eval_metrics(result),
+        **eval_metrics(result, fresh=eval_fresh),
     }
     stats = (result.get("learners") or {}).get(C.SHARED_MODULE_ID)
     if isinstance(stats, dict):  # The agent module (QMIX's "mixer" has no such keys).
@@ -289,11 +323,17 @@ def run_training(
         algorithm = config.build_algo()
     try:
         while True:
+            evaluated = evaluation_episodes(algorithm)
             t0 = time.perf_counter()
             result = algorithm.train()
             dt = time.perf_counter() - t0
             train_time += dt
-            row = {"iteration": i, "time_s": train_time, **flatten_result(result)}
+            fresh = evaluation_episodes(algorithm) > evaluated
+            row = {
+                "iteration": i,
+                "time_s": train_time,
+                **flatten_result(result, eval_fresh=fresh),
+            }
             prev = rows[-1]["env_steps"] if rows else 0.0
             row["iter_env_steps_per_s"] = ((row["env_steps"] or 0) - prev) / dt
             rows.append(row)

@@ -26,7 +26,7 @@ from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import get_algorithm
 from rsp_rllib.sweeps.grids import SweepPlan
 from rsp_rllib.sweeps.storage import join, write_parquet
-from rsp_rllib.sweeps.tuner import STEPS_KEY, SWEEP_KEY
+from rsp_rllib.sweeps.tuner import EVAL_FRESH_KEY, STEPS_KEY, SWEEP_KEY
 from rsp_rllib.train import flatten_result
 
 #: Partition column (the sweep's name, e.g. "ablation-smoke").
@@ -115,6 +115,10 @@ def _regroup(flat: dict[str, Any]) -> dict[str, Any]:
     return nested
 
 
+def _isnan(v: Any) -> bool:
+    return isinstance(v, float) and math.isnan(v)
+
+
 def _num(v: Any) -> float | None:
     try:
         f = float(v)
@@ -142,7 +146,10 @@ def trial_rows(result: Any) -> list[dict[str, Any]]:
     budget = int(sweep["budget"])
     rows = []
     for rec in df.to_dict("records"):
-        metrics = flatten_result(_regroup(rec))
+        # Rows of sweeps before EVAL_FRESH_KEY existed lack it (None / NaN): kept.
+        fresh = rec.get(EVAL_FRESH_KEY)
+        stale = fresh is not None and not _isnan(fresh) and not bool(fresh)
+        metrics = flatten_result(_regroup(rec), eval_fresh=not stale)
         gates: dict[int, float | None] = {}
         for key in list(metrics):
             m = _GATE_AGENT_RE.match(key)

@@ -26,7 +26,12 @@ from typing import Any
 
 from rsp_rllib.sweeps.grids import Run, SweepPlan
 from rsp_rllib.sweeps.storage import join, read_text, write_text
-from rsp_rllib.train import build_config, eval_metrics, flatten_result
+from rsp_rllib.train import (
+    build_config,
+    eval_metrics,
+    evaluation_episodes,
+    flatten_result,
+)
 
 #: Key of the sweep's trial description inside each trial's config.
 SWEEP_KEY = "rsp_sweep"
@@ -35,6 +40,11 @@ STEPS_KEY = "num_env_steps_sampled_lifetime"
 
 #: Result key of the compact metrics that Tune's table shows.
 PROGRESS_KEY = "rsp_progress"
+#: Result key: whether the iteration's evaluation metrics are its own (True) or
+#: RLlib's repeat of an earlier evaluation (False; the results dataset drops them).
+EVAL_FRESH_KEY = "rsp_eval_fresh"
+#: Algorithm attribute: evaluation episodes counted at the hook's last call.
+_EVAL_EPISODES_ATTR = "_rsp_evaluation_episodes"
 #: Compact name -> ``flatten_result`` column.
 _PROGRESS = {
     "return": "episode_return_mean",
@@ -68,10 +78,12 @@ PARAMETER_COLUMNS = {
 class TrialResultHook:
     """``on_train_result`` callable of every trial.
 
-    1. Greedy evaluation when the budget is reached: evaluation otherwise runs
-       every ``evaluation_interval`` iterations; this makes the trial's last row
-       (the one Tune stops on) always carry test metrics, like
-       ``run_training``'s final evaluation.
+    1. Greedy evaluation when the budget is reached and the iteration did not
+       evaluate: evaluation otherwise runs every ``evaluation_interval``
+       iterations; this makes the trial's last row (the one Tune stops on) always
+       carry test metrics of the final policy, like ``run_training``'s final
+       evaluation. ``result[EVAL_FRESH_KEY]`` says whether the row's evaluation
+       metrics are its own.
     2. A compact copy of the headline metrics, plus env steps/s and the ETA
        of the trial, under ``result[PROGRESS_KEY]`` for Tune's table (its column
        lookup splits keys at "/", which RLlib's metric names such as
@@ -86,9 +98,20 @@ class TrialResultHook:
 
     def __call__(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:
         steps = result.get(STEPS_KEY) or 0
-        if steps >= self.budget and eval_metrics(result)["eval_num_episodes"] is None:
+        # Whether this iteration evaluated: RLlib repeats the last evaluation in
+        # later results. The count from the previous call lives on the algorithm
+        # (one per trial); the first call of a process takes RLlib's word.
+        seen = getattr(algorithm, _EVAL_EPISODES_ATTR, None)
+        episodes = evaluation_episodes(algorithm)
+        fresh = seen is None or episodes > seen
+        if steps >= self.budget and (
+            eval_metrics(result, fresh=fresh)["eval_num_episodes"] is None
+        ):
             result["evaluation"] = algorithm.evaluate()
-        row = flatten_result(result)
+            fresh, episodes = True, evaluation_episodes(algorithm)
+        setattr(algorithm, _EVAL_EPISODES_ATTR, episodes)
+        result[EVAL_FRESH_KEY] = fresh
+        row = flatten_result(result, eval_fresh=fresh)
         progress = {
             short: row[key]
             for short, key in _PROGRESS.items()

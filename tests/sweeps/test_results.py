@@ -134,3 +134,39 @@ def test_a_trial_that_never_reported_has_no_rows(tmp_path):
         metrics_dataframe=None,
     )
     assert trial_rows(pending) == []
+
+
+def test_trial_rows_drop_repeated_evaluations(tmp_path):
+    """RLlib repeats the last evaluation in later rows; the hook marks those
+    (EVAL_FRESH_KEY False) and the dataset leaves their eval_* empty. Rows of a
+    sweep from before the mark (NaN) keep what they report."""
+    from rsp_rllib.sweeps.tuner import EVAL_FRESH_KEY, SWEEP_KEY
+
+    rows = pd.DataFrame(
+        {
+            "training_iteration": [1, 2, 3, 4],
+            "trial_id": "t0",
+            "num_env_steps_sampled_lifetime": [2000, 4000, 6000, 8000],
+            "time_total_s": [1.0, 2.0, 3.0, 4.0],
+            "env_runners/team/episode_return_mean": [1.0, 2.0, 3.0, 4.0],
+            "evaluation/env_runners/team/episode_return_mean": [
+                float("nan"), 20.0, 20.0, 21.0,
+            ],
+            "evaluation/env_runners/num_episodes": [float("nan"), 32, 32, 32],
+            EVAL_FRESH_KEY: [True, True, False, float("nan")],
+        }
+    )  # fmt: skip
+    sweep = {
+        "sweep": "ablation", "experiment": "e", "run": "mappo", "run_index": 0,
+        "algo": "mappo", "task": "builtin/same_action", "beta": None,
+        "budget": 8000,
+    }  # fmt: skip
+    result = Result(
+        metrics={"config": {SWEEP_KEY: sweep, "seed": 0}},  # Result.config reads it.
+        checkpoint=None,
+        error=None,
+        path=str(tmp_path),
+        metrics_dataframe=rows,
+    )
+    got = [r["eval_episode_return_mean"] for r in trial_rows(result)]
+    assert got == [None, 20.0, None, 21.0]

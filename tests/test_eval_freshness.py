@@ -1,0 +1,81 @@
+"""Evaluation metrics belong to the iteration that evaluated.
+
+RLlib's results repeat the last evaluation's metrics in every later iteration;
+``rsp-rllib train``'s progress rows, its final evaluation and the sweeps' hook
+must not take a repeat for a new evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+
+from rsp_rllib.sweeps.tuner import EVAL_FRESH_KEY, PROGRESS_KEY, TrialResultHook
+from rsp_rllib.train import (
+    EVAL_EPISODES,
+    build_config,
+    evaluation_episodes,
+    flatten_result,
+    run_training,
+)
+
+TASK = "builtin/same_action"
+
+
+def test_progress_rows_carry_only_their_own_evaluation(ray_start, tmp_path):
+    # MAPPO samples 2000 env steps per iteration; eval every 3000 -> every 2nd.
+    summary = run_training(
+        algo="mappo", env=TASK, steps=8000, seed=0, out=tmp_path,
+        eval_every_steps=3000, verbose=False, num_env_runners=0,
+    )  # fmt: skip
+    df = pd.read_parquet(tmp_path / "progress.parquet")
+    assert df["env_steps"].tolist() == [2000, 4000, 6000, 8000]
+    assert df["eval_num_episodes"].isna().tolist() == [True, False, True, False]
+    assert summary["eval_return_mean"] == df["eval_episode_return_mean"].iloc[-1]
+
+
+def test_sweep_hook_evaluates_the_final_policy_at_the_budget(ray_start):
+    config = build_config(
+        algo="mappo", env=TASK, seed=0, eval_every_steps=4000, num_env_runners=0
+    )
+    algo = config.build_algo()
+    try:
+        hook, fresh, episodes = TrialResultHook(6000), [], []
+        for _ in range(3):  # 2000 env steps each; RLlib evaluates the 2nd.
+            result = algo.train()
+            hook(algorithm=algo, result=result)
+            fresh.append(result[EVAL_FRESH_KEY])
+            episodes.append(evaluation_episodes(algo))
+        # The 3rd iteration repeats the 2nd's evaluation; at the budget the hook
+        # evaluates again, so the trial's last row is the final policy's.
+        assert fresh == [True, True, True]
+        assert episodes == [0, EVAL_EPISODES, 2 * EVAL_EPISODES]
+        assert "test_return" in result[PROGRESS_KEY]
+
+        # Before the budget, a repeat is marked stale and left out (the 4th
+        # iteration evaluates, the 5th repeats it).
+        hook = TrialResultHook(10**9)
+        for expected in (True, False):
+            result = algo.train()
+            hook(algorithm=algo, result=result)
+            assert result[EVAL_FRESH_KEY] is expected
+            assert ("test_return" in result[PROGRESS_KEY]) is expected
+        assert result["evaluation"]["env_runners"]["num_episodes"] == EVAL_EPISODES
+        assert flatten_result(result, eval_fresh=False)["eval_num_episodes"] is None
+        assert evaluation_episodes(algo) == 3 * EVAL_EPISODES
+    finally:
+        algo.stop()
+
+
+def test_evaluation_episodes_is_zero_before_any_evaluation(ray_start):
+    algo = build_config(
+        algo="mappo", env=TASK, seed=0, eval_every_steps=None, num_env_runners=0
+    ).build_algo()
+    try:
+        assert evaluation_episodes(algo) == 0.0
+        algo.train()
+        assert evaluation_episodes(algo) == 0.0
+        assert not math.isnan(evaluation_episodes(algo))
+    finally:
+        algo.stop()
