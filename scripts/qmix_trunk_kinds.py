@@ -40,6 +40,11 @@ VARIANTS = {
         {"individual_trunk": "mlp", "individual_hidden": 32},
         0,
     ),
+    "qmix-rsp-mlp1-trunk": (
+        "qmix-rsp",
+        {"individual_trunk": "mlp", "individual_hidden": [64]},
+        0,
+    ),
     "qmix-0-runners-evaluate": ("qmix", {}, 0),
     "qmix-1-runner-evaluate": ("qmix", {}, 1),
     "qmix-rsp-0-runners-evaluate": ("qmix-rsp", {}, 0),

@@ -85,7 +85,7 @@ class MARLConfigMixin:
         shared_agent_id: bool = NotProvided,
         tau_window: int = NotProvided,
         gate_hidden: list[int] = NotProvided,
-        individual_hidden: int | None = NotProvided,
+        individual_hidden: int | list[int] | None = NotProvided,
         individual_trunk: str | None = NotProvided,
     ):
         """Revise the shared network with RSP (see ``RSPOptions`` for each option).

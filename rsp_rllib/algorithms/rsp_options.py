@@ -12,6 +12,10 @@ from rsp_rllib.nn.recurrent import INDIVIDUAL_TRUNKS
 GATES = ("learned", "none")
 
 
+def _is_width(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 1
+
+
 @dataclasses.dataclass(frozen=True)
 class RSPOptions:
     """Options of the revised shared policy.
@@ -32,9 +36,11 @@ class RSPOptions:
         shared_agent_id: Feed the agent-ID one-hot to the shared network, as the base
             method (MAPPO / pymarl2's QMIX) does.
         gate_hidden: Hidden widths of the weight network.
-        individual_hidden: Width of the individual trunk (QMIX: its GRU; MAPPO: each
-            of its hidden layers); None = the shared network's width. A narrower
-            trunk makes RSP cheaper (see the README's performance section).
+        individual_hidden: Width of the individual trunk (QMIX: its GRU, or both
+            layers of its feed-forward trunk; MAPPO: each of its hidden layers), or
+            the widths of its layers (QMIX's feed-forward trunk, MAPPO); None =
+            the shared network's width. A narrower or shallower trunk makes RSP
+            cheaper and learned slower on the built-in tasks (README, Performance).
         individual_trunk: Kind of the individual trunk: "mlp" (feed-forward, no
             state) or "gru" (recurrent); None = the base method's default: QMIX
             "mlp" ([decision], see ``RSPRecurrentQNetwork``), MAPPO the kind of its
@@ -49,7 +55,7 @@ class RSPOptions:
     share_trunk: bool = False
     shared_agent_id: bool = True
     gate_hidden: tuple[int, ...] = (32,)
-    individual_hidden: int | None = None
+    individual_hidden: int | tuple[int, ...] | None = None
     individual_trunk: str | None = None
 
     def __post_init__(self) -> None:
@@ -79,12 +85,18 @@ class RSPOptions:
             )
         object.__setattr__(self, "gate_hidden", tuple(int(w) for w in self.gate_hidden))
         w = self.individual_hidden
-        if w is not None and not (isinstance(w, int) and not isinstance(w, bool)):
+        if isinstance(w, (list, tuple)):
+            if not w or not all(_is_width(x) for x in w):
+                raise ValueError(
+                    f"RSP individual_hidden widths must be ints >= 1, got {w!r}"
+                )
+            w = tuple(int(x) for x in w)
+            object.__setattr__(self, "individual_hidden", w)
+        elif w is not None and not _is_width(w):
             raise ValueError(
-                f"RSP individual_hidden must be an int >= 1 or None, got {w!r}"
+                f"RSP individual_hidden must be an int >= 1, a list of them or None, "
+                f"got {w!r}"
             )
-        if w is not None and w < 1:
-            raise ValueError(f"RSP individual_hidden must be >= 1, got {w!r}")
         if w is not None and self.share_trunk:
             raise ValueError(
                 "RSP share_trunk=True puts the individual heads on the shared trunk; "
@@ -115,6 +127,8 @@ class RSPOptions:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["gate_hidden"] = list(self.gate_hidden)
+        if isinstance(self.individual_hidden, tuple):
+            d["individual_hidden"] = list(self.individual_hidden)
         return d
 
     @classmethod
@@ -128,7 +142,11 @@ class RSPOptions:
             "gate_hidden": list(self.gate_hidden),
             "share_trunk": self.share_trunk,
             "agent_id_onehot": self.shared_agent_id,
-            "individual_hidden": self.individual_hidden,
+            "individual_hidden": (
+                list(self.individual_hidden)
+                if isinstance(self.individual_hidden, tuple)
+                else self.individual_hidden
+            ),
             "individual_trunk": self.individual_trunk,
         }
 

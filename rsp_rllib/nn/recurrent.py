@@ -70,25 +70,44 @@ class GRUTrunk(nn.Module):
 
 
 class FeedForwardTrunk(nn.Module):
-    """``ReLU -> Linear -> ReLU`` over the output of a first layer kept outside.
+    """``ReLU (-> Linear -> ReLU)...`` over the output of a first layer kept outside.
 
-    The memoryless counterpart of :class:`GRUTrunk` (same widths, no state): RSP's
-    individual trunk with ``individual_trunk="mlp"``.
+    The memoryless counterpart of :class:`GRUTrunk`: RSP's individual trunk with
+    ``individual_trunk="mlp"``. With widths ``(H, H)`` (the default) it is
+    ``ReLU -> Linear(H, H) -> ReLU``, as deep as ``fc -> GRU``.
 
     Args:
-        hidden: Width of the first layer's output and of the features.
+        widths: Output width of each layer, the first one's included (it lives
+            outside, fused with other readers of the observation); ``(H,)`` is
+            that layer's ReLU alone.
     """
 
-    def __init__(self, hidden: int) -> None:
+    def __init__(self, widths: Sequence[int]) -> None:
         super().__init__()
-        if hidden < 1:
-            raise ValueError(f"FeedForwardTrunk: hidden must be >= 1, got {hidden}")
-        self.hidden = hidden
-        self.fc = nn.Linear(hidden, hidden)
+        widths = [int(w) for w in widths]
+        if not widths or any(w < 1 for w in widths):
+            raise ValueError(
+                f"FeedForwardTrunk: widths must be positive, got {list(widths)}"
+            )
+        self.widths = widths
+        self.hidden = widths[-1]  # Width of the features.
+        pairs = list(zip(widths[:-1], widths[1:], strict=True))
+        # The second layer keeps the name it had when the trunk had only it, so
+        # checkpoints of the default trunk still load.
+        self.fc = nn.Linear(*pairs[0]) if pairs else None
+        self.more = nn.ModuleList(nn.Linear(a, b) for a, b in pairs[1:])
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        """Args: z ``[..., H]`` (first-layer pre-activation). Returns ``[..., H]``."""
-        return F.relu(self.fc(F.relu(z)))
+        """Args: z ``[..., widths[0]]`` (first-layer pre-activation).
+
+        Returns: ``[..., widths[-1]]``.
+        """
+        y = F.relu(z)
+        if self.fc is not None:
+            y = F.relu(self.fc(y))
+        for layer in self.more:
+            y = F.relu(layer(y))
+        return y
 
 
 def _check_inputs(
@@ -121,6 +140,37 @@ def _split_first_layer(
     with torch.no_grad():
         embedding.weight.copy_(fc.weight[:, obs_dim:].T)
     return obs_part, embedding
+
+
+def _individual_widths(
+    individual_hidden: int | Sequence[int] | None, hidden: int, kind: str
+) -> list[int]:
+    """The individual trunk's layer widths: an int ``w`` is one GRU of width ``w``
+    or two feed-forward layers ``(w, w)``; a sequence gives the feed-forward
+    layers (a GRU takes one width)."""
+    w = hidden if individual_hidden is None else individual_hidden
+    if isinstance(w, bool) or not isinstance(w, (int, Sequence)) or isinstance(w, str):
+        raise ValueError(
+            f"RSPRecurrentQNetwork: individual_hidden must be an int, a sequence of "
+            f"ints or None, got {individual_hidden!r}"
+        )
+    if isinstance(w, int):
+        widths = [w] if kind == "gru" else [w, w]
+    else:
+        widths = list(w)
+    if not widths or any(
+        isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in widths
+    ):
+        raise ValueError(
+            f"RSPRecurrentQNetwork: individual_hidden widths must be ints >= 1, got "
+            f"{individual_hidden!r}"
+        )
+    if kind == "gru" and len(widths) != 1:
+        raise ValueError(
+            "RSPRecurrentQNetwork: a GRU individual trunk has one width; "
+            f"individual_hidden={individual_hidden!r} lists {len(widths)}"
+        )
+    return widths
 
 
 class RecurrentQNetwork(nn.Module):
@@ -218,7 +268,9 @@ class RSPRecurrentQNetwork(nn.Module):
         share_trunk: Individual heads on the shared trunk.
         gate: Use the weight network (else the Eq. 7 sum).
         gate_hidden: Hidden widths of the weight network.
-        individual_hidden: Width of the individual trunk (``None``: ``hidden``).
+        individual_hidden: The individual trunk's width (``None``: ``hidden``), or
+            for the feed-forward trunk the widths of its layers: an int ``w`` is
+            ``(w, w)``, two layers; ``(w,)`` is one layer.
         individual_trunk: "mlp" (feed-forward, no state) or "gru".
     """
 
@@ -233,7 +285,7 @@ class RSPRecurrentQNetwork(nn.Module):
         share_trunk: bool = False,
         gate: bool = True,
         gate_hidden: Sequence[int] = (32,),
-        individual_hidden: int | None = None,
+        individual_hidden: int | Sequence[int] | None = None,
         individual_trunk: str = "mlp",
     ) -> None:
         super().__init__()
@@ -250,6 +302,7 @@ class RSPRecurrentQNetwork(nn.Module):
                 f"shared trunk (width {hidden}); individual_hidden="
                 f"{individual_hidden} contradicts it"
             )
+        widths = _individual_widths(individual_hidden, hidden, individual_trunk)
         self.obs_dim = obs_dim
         self.n_agents = n_agents
         self.shared = RecurrentQNetwork(
@@ -260,10 +313,12 @@ class RSPRecurrentQNetwork(nn.Module):
             self.individual_trunk = None
             ind_width = hidden
         else:
-            ind_width = hidden if individual_hidden is None else int(individual_hidden)
-            trunk_cls = GRUTrunk if individual_trunk == "gru" else FeedForwardTrunk
-            self.individual_trunk = trunk_cls(ind_width)
-            first.append(nn.Linear(obs_dim, ind_width))
+            if individual_trunk == "gru":
+                self.individual_trunk = GRUTrunk(widths[0])
+            else:
+                self.individual_trunk = FeedForwardTrunk(widths)
+            ind_width = self.individual_trunk.hidden
+            first.append(nn.Linear(obs_dim, widths[0]))
         self.individual_heads = PerAgentMLP(
             ind_width, [], n_actions, n_agents=n_agents, out_gain=1.0
         )

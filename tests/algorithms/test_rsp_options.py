@@ -7,9 +7,13 @@ from rsp_rllib.rl_modules.actor_critic import RSPPolicyModule
 @pytest.mark.parametrize(
     ("changes", "match"),
     [
-        ({"individual_hidden": 0}, "individual_hidden must be >= 1, got 0"),
+        ({"individual_hidden": 0}, "individual_hidden must be an int >= 1.*got 0"),
         ({"individual_hidden": 2.5}, "individual_hidden must be an int"),
         ({"individual_hidden": True}, "individual_hidden must be an int"),
+        ({"individual_hidden": "64"}, "individual_hidden must be an int"),
+        ({"individual_hidden": []}, r"widths must be ints >= 1, got \[\]"),
+        ({"individual_hidden": [64, 0]}, "widths must be ints >= 1"),
+        ({"individual_hidden": (64, True)}, "widths must be ints >= 1"),
         (
             {"individual_hidden": 16, "share_trunk": True},
             "individual_hidden=16 has no trunk",
@@ -30,6 +34,12 @@ def test_bad_individual_hidden(changes, match):
 def test_individual_hidden_reaches_the_module_config():
     assert RSPOptions(individual_hidden=16).model_config()["individual_hidden"] == 16
     assert RSPOptions().model_config()["individual_hidden"] is None
+    # Widths: stored as a tuple (the options are frozen), passed on as a list, and
+    # the dict form round-trips.
+    options = RSPOptions(individual_hidden=[64])
+    assert options.individual_hidden == (64,)
+    assert options.model_config()["individual_hidden"] == [64]
+    assert RSPOptions.from_dict(options.to_dict()) == options
 
 
 def test_mappo_individual_trunk_takes_one_width_for_every_layer():

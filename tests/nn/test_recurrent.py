@@ -141,6 +141,35 @@ def test_feed_forward_individual_trunk_is_memoryless():
     assert isinstance(net.individual_trunk.fc, torch.nn.Linear)
 
 
+def test_feed_forward_individual_trunk_depth_is_configurable():
+    obs = torch.randn(3, 2, 5)
+    idx = torch.arange(3).unsqueeze(1).expand(3, 2)
+    names = {
+        name for name, _ in RSPRecurrentQNetwork(5, 4, 3, hidden=16).named_parameters()
+    }
+    # The default trunk's parameters keep their names (older checkpoints load).
+    assert {"individual_trunk.fc.weight", "individual_trunk.fc.bias"} <= names
+    one = RSPRecurrentQNetwork(5, 4, 3, hidden=16, individual_hidden=[8])
+    assert one.individual_trunk.fc is None and len(one.individual_trunk.more) == 0
+    assert one.input_layer.out_dims == [16, 8, 32]  # Shared, individual, gate.
+    z = one.input_layer(obs)[1]
+    torch.testing.assert_close(one.individual_trunk(z), torch.relu(z))
+    three = RSPRecurrentQNetwork(5, 4, 3, hidden=16, individual_hidden=(8, 12, 6))
+    layers = [three.individual_trunk.fc, *three.individual_trunk.more]
+    assert [(m.in_features, m.out_features) for m in layers] == [(8, 12), (12, 6)]
+    assert three.individual_heads.out_dim == 4
+    for net in (one, three):
+        q, _, _ = net(obs, idx, _state(net, 3))
+        assert q.shape == (3, 2, 4)
+    with pytest.raises(ValueError, match="a GRU individual trunk has one width"):
+        RSPRecurrentQNetwork(
+            5, 4, 3, hidden=16, individual_hidden=[8, 8], individual_trunk="gru"
+        )
+    for bad in ([], [8, 0], "8", 2.5):
+        with pytest.raises(ValueError, match="individual_hidden"):
+            RSPRecurrentQNetwork(5, 4, 3, hidden=16, individual_hidden=bad)
+
+
 def test_individual_trunk_kind_is_checked():
     with pytest.raises(
         ValueError,
