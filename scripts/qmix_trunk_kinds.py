@@ -1,4 +1,4 @@
-"""QMIX variants (RSP's individual trunk, remote env runners): greedy return over seeds.
+"""QMIX variants (individual trunk, env runners, time limit): greedy return over seeds.
 
     python scripts/qmix_trunk_kinds.py --out results/qmix/rsp_trunk_kinds \
         --tasks builtin/distinct_roles,builtin/same_action --seeds 0,1,2 \
@@ -30,7 +30,8 @@ from rsp_rllib.algorithms.registry import get_algorithm
 from rsp_rllib.files import atomic_write_bytes
 from rsp_rllib.train import EVAL_EPISODES
 
-#: name -> (registered algorithm, RSP options, remote env runners).
+#: name -> (registered algorithm, RSP options, remote env runners[, QMIX
+#: training() options]).
 VARIANTS = {
     "qmix": ("qmix", {}, 0),
     "qmix-rsp-gru-trunk": ("qmix-rsp", {"individual_trunk": "gru"}, 0),
@@ -49,6 +50,13 @@ VARIANTS = {
     "qmix-1-runner-evaluate": ("qmix", {}, 1),
     "qmix-rsp-0-runners-evaluate": ("qmix-rsp", {}, 0),
     "qmix-rsp-1-runner-evaluate": ("qmix-rsp", {}, 1),
+    # The 25-step time limit as termination (no bootstrap through it).
+    "qmix-1-runner-time-limit-terminal-evaluate": (
+        "qmix",
+        {},
+        1,
+        {"time_limit_terminal": True},
+    ),
 }
 
 
@@ -61,11 +69,13 @@ def _greedy_return(algo, evaluate: bool) -> float:
 
 
 def run(task: str, variant: str, seed: int, steps: int, every: int) -> dict:
-    algo_name, rsp, runners = VARIANTS[variant]
+    algo_name, rsp, runners, *training = VARIANTS[variant]
     evaluate = variant.endswith("-evaluate")
     cfg = get_algorithm(algo_name).build(None).task(task).debugging(seed=seed)
     if rsp:
         cfg.rsp(**rsp)
+    if training:
+        cfg.training(**training[0])
     cfg.env_runners(num_env_runners=runners)
     if evaluate:
         # Evaluated by hand below; the interval only makes RLlib build the runner.
