@@ -10,9 +10,8 @@ evaluation of 32 episodes: on the training env runner (``env_runner.sample(
 num_episodes=32, explore=False)``; the trunk-kind variants) or, for the variants
 named "evaluate", on RLlib's separate evaluation env runner (``algo.evaluate()``,
 as ``rsp-rllib train`` does; a remote training runner leaves the local one
-without an env). Rows go to
-``OUT.jsonl`` as each run ends (a killed sweep keeps its finished runs and resumes
-after them); ``OUT.md`` is the mean +- std table.
+without an env). Rows go to ``OUT.jsonl`` as each run ends (a killed sweep keeps
+its finished runs and resumes after them); ``OUT.md`` is the mean +- std table.
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ import pandas as pd
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import get_algorithm
 from rsp_rllib.files import atomic_write_bytes
-from rsp_rllib.train import EVAL_EPISODES
+from rsp_rllib.train import EVAL_EPISODES, configure_evaluation
 
 #: name -> (registered algorithm, RSP options, remote env runners[, QMIX
 #: training() options]).
@@ -64,7 +63,7 @@ def _greedy_return(algo, evaluate: bool) -> float:
     if evaluate:
         er = algo.evaluate()["env_runners"]
         return float(er[C.TEAM_RETURN_MEAN])
-    eps = algo.env_runner.sample(num_episodes=32, explore=False)
+    eps = algo.env_runner.sample(num_episodes=EVAL_EPISODES, explore=False)
     return float(np.mean([e.team_rewards("mean").sum() for e in eps]))
 
 
@@ -78,14 +77,9 @@ def run(task: str, variant: str, seed: int, steps: int, every: int) -> dict:
         cfg.training(**training[0])
     cfg.env_runners(num_env_runners=runners)
     if evaluate:
-        # Evaluated by hand below; the interval only makes RLlib build the runner.
-        cfg.evaluation(
-            evaluation_interval=10**9,
-            evaluation_duration=EVAL_EPISODES,
-            evaluation_duration_unit="episodes",
-            evaluation_num_env_runners=0,
-            evaluation_config={"explore": False},
-        )
+        # Evaluated by hand below; the (never reached) interval only makes RLlib
+        # build the evaluation runner.
+        configure_evaluation(cfg, eval_every_steps=10**12)
     algo = cfg.build_algo()
     t0 = time.perf_counter()
     evals, done, next_eval = [], 0, every

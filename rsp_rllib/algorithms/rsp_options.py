@@ -7,13 +7,9 @@ import math
 from typing import Any
 
 from rsp_rllib import constants as C
-from rsp_rllib.nn.recurrent import INDIVIDUAL_TRUNKS
+from rsp_rllib.nn.recurrent import INDIVIDUAL_TRUNKS, is_width
 
 GATES = ("learned", "none")
-
-
-def _is_width(x: Any) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool) and x >= 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,13 +82,13 @@ class RSPOptions:
         object.__setattr__(self, "gate_hidden", tuple(int(w) for w in self.gate_hidden))
         w = self.individual_hidden
         if isinstance(w, (list, tuple)):
-            if not w or not all(_is_width(x) for x in w):
+            if not w or not all(is_width(x) for x in w):
                 raise ValueError(
                     f"RSP individual_hidden widths must be ints >= 1, got {w!r}"
                 )
             w = tuple(int(x) for x in w)
             object.__setattr__(self, "individual_hidden", w)
-        elif w is not None and not _is_width(w):
+        elif w is not None and not is_width(w):
             raise ValueError(
                 f"RSP individual_hidden must be an int >= 1, a list of them or None, "
                 f"got {w!r}"

@@ -41,6 +41,11 @@ H_INDIVIDUAL = "h_ind"
 INDIVIDUAL_TRUNKS = ("gru", "mlp")
 
 
+def is_width(x: object) -> bool:
+    """Whether ``x`` is a layer width: an int >= 1 (not a bool)."""
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 1
+
+
 class GRUTrunk(nn.Module):
     """``ReLU -> GRU`` over the output of a first linear layer kept outside.
 
@@ -158,9 +163,7 @@ def _individual_widths(
         widths = [w] if kind == "gru" else [w, w]
     else:
         widths = list(w)
-    if not widths or any(
-        isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in widths
-    ):
+    if not widths or not all(is_width(x) for x in widths):
         raise ValueError(
             f"RSPRecurrentQNetwork: individual_hidden widths must be ints >= 1, got "
             f"{individual_hidden!r}"

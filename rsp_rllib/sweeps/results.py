@@ -115,10 +115,6 @@ def _regroup(flat: dict[str, Any]) -> dict[str, Any]:
     return nested
 
 
-def _isnan(v: Any) -> bool:
-    return isinstance(v, float) and math.isnan(v)
-
-
 def _num(v: Any) -> float | None:
     try:
         f = float(v)
@@ -147,8 +143,7 @@ def trial_rows(result: Any) -> list[dict[str, Any]]:
     rows = []
     for rec in df.to_dict("records"):
         # Rows of sweeps before EVAL_FRESH_KEY existed lack it (None / NaN): kept.
-        fresh = rec.get(EVAL_FRESH_KEY)
-        stale = fresh is not None and not _isnan(fresh) and not bool(fresh)
+        stale = _num(rec.get(EVAL_FRESH_KEY)) == 0.0
         metrics = flatten_result(_regroup(rec), eval_fresh=not stale)
         gates: dict[int, float | None] = {}
         for key in list(metrics):
