@@ -228,7 +228,7 @@ class _Simulator:
         attack_mode: str,
         won_battle_bonus: float,
     ) -> None:
-        import_jaxmarl()
+        import_jaxmarl(f"smax/{scenario}")
         import jax
         import jax.numpy as jnp
         from jaxmarl import make
@@ -570,8 +570,9 @@ def smax_factory(scenario: str) -> Callable[[dict[str, Any]], ParallelEnv]:
     _check_scenario(scenario)
 
     def make(env_config: dict[str, Any]) -> ParallelEnv:
+        # Settings are validated before jaxmarl is imported (a bad value is named
+        # even without the extra).
         merged = merged_env_config(f"smax/{scenario}", env_config, SMAX_DEFAULTS)
-        import_jaxmarl(f"smax/{scenario}")
         return SMAXParallelEnv(scenario, **merged)
 
     make.__name__ = make.__qualname__ = f"smax_{scenario}"
