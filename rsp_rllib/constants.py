@@ -41,7 +41,10 @@ INFO_ALIVE_KEY = "alive"
 AGENT_INDEX = "rsp_agent_index"
 #: float32 [B], observation similarity os^t of the row's timestep (train batch only).
 OBS_SIMILARITY = "rsp_obs_similarity"
-#: float32 [B], the preference target T^t = smooth_step(tau - os^t) (train batch only).
+#: float32 [B], the relative observation spread x^t of the row's timestep (train
+#: batch only; ``rsp_rllib.algorithms.rsp_core``).
+REL_SPREAD = "rsp_rel_spread"
+#: float32 [B], the preference target T^t = smooth_step(tau - x^t) (train batch only).
 PREF_TARGET = "rsp_pref_target"
 #: float32 [B], the threshold tau in force when the target was computed.
 PREF_TAU = "rsp_pref_tau"
@@ -60,8 +63,10 @@ GATE = "rsp_gate"
 # ``Columns.ACTIONS`` [B, T, n], ``Columns.REWARDS`` (team reward) [B, T],
 # ``Columns.TERMINATEDS`` [B, T] (1.0 at a terminal step only, never at a
 # truncation), ``Columns.LOSS_MASK`` [B, T] (1.0 where the episode has a step) and
-# ``OBS_SIMILARITY`` [B, T+1].
+# ``ALIVE`` bool [B, T+1, n] (only when a sampled episode had a dead agent).
 # ---------------------------------------------------------------------------
+#: bool [B, T+1, n], False where a SMAC-style task says the agent is dead.
+ALIVE = "rsp_alive"
 #: float32 [..., A], the agent network's per-action Q-values (train: [B, T+1, n, A]).
 Q_VALUES = "q_values"
 #: float32 [..., n], per-agent values fed to the mixer.
@@ -107,8 +112,16 @@ REPLAY_NUM_EPISODES = "num_episodes"
 #: Learner metrics (per module).
 PREF_LOSS = "rsp/pref_loss"
 PREF_TARGET_MEAN = "rsp/pref_target_mean"
+PREF_TARGET_P10 = "rsp/pref_target_p10"
+PREF_TARGET_P90 = "rsp/pref_target_p90"
 PREF_TAU_MEAN = "rsp/tau"
+#: Mean relative observation spread x^t (what the target thresholds).
+REL_SPREAD_MEAN = "rsp/rel_spread_mean"
 GATE_MEAN = "rsp/gate_mean"
+GATE_P10 = "rsp/gate_p10"
+GATE_P90 = "rsp/gate_p90"
+#: Pearson correlation of g with T over the batch's rows.
+GATE_TARGET_CORR = "rsp/gate_target_corr"
 #: Format with the agent index: ``GATE_MEAN_AGENT.format(i)``.
 GATE_MEAN_AGENT = "rsp/gate_mean_agent_{}"
 

@@ -123,6 +123,7 @@ def progress_line(
         f"{sps:7.0f} steps/s | return {f('episode_return_mean', '{:.2f}')} | "
         f"win {f('win_rate', '{:.2f}')} | RSA {f('rsa_mean')} | "
         f"os {f('obs_similarity_mean', '{:.4f}')} | g {f('rsp_gate_mean')} | "
+        f"T {f('rsp_pref_target_mean')} | "
         f"ETA {eta_s:5.0f}s"
     )
 
@@ -383,6 +384,9 @@ def run_training(
         "train_time_s": train_time,
         "num_env_runners": num_env_runners,
         "num_envs_per_env_runner": config.num_envs_per_env_runner,
+        # RSP's target and gate in the last iteration (None without a gate).
+        "rsp_pref_target_mean": last.get("rsp_pref_target_mean"),
+        "rsp_gate_mean": last.get("rsp_gate_mean"),
     }
     if out_dir is not None:
         atomic_write_bytes(

@@ -79,7 +79,7 @@ class MARLConfigMixin:
         enabled: bool = True,
         beta: float = NotProvided,
         gate: str = NotProvided,
-        tau: float | None = NotProvided,
+        tau: float | str = NotProvided,
         gamma: float = NotProvided,
         share_trunk: bool = NotProvided,
         shared_agent_id: bool = NotProvided,

@@ -4,12 +4,39 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from typing import Any
 
 from rsp_rllib import constants as C
 from rsp_rllib.nn.recurrent import INDIVIDUAL_TRUNKS, is_width
 
 GATES = ("learned", "none")
+#: ``tau`` value selecting the running median of x as the threshold.
+TAU_MEDIAN = "median"
+
+
+def check_tau(tau: Any) -> float | str:
+    """``tau`` as stored: a finite float or ``"median"``; ValueError otherwise."""
+    if isinstance(tau, str) and tau == TAU_MEDIAN:
+        return TAU_MEDIAN
+    if isinstance(tau, bool) or not isinstance(tau, numbers.Real):
+        raise ValueError(
+            f"RSP tau must be a finite number or {TAU_MEDIAN!r} (the running median "
+            f"of the relative spread), got {tau!r}"
+        )
+    if not math.isfinite(tau):
+        raise ValueError(f"RSP tau must be a finite number, got {tau!r}")
+    return float(tau)
+
+
+def check_gamma(gamma: Any) -> float:
+    """``gamma`` as a float: a finite number > 0; ValueError otherwise."""
+    ok = isinstance(gamma, numbers.Real) and not isinstance(gamma, bool)
+    if not ok or not math.isfinite(gamma) or not gamma > 0:
+        raise ValueError(
+            f"RSP gamma (smooth-step width) must be a finite number > 0, got {gamma!r}"
+        )
+    return float(gamma)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,10 +50,12 @@ class RSPOptions:
             policy loss.
         gate: "learned" (weight network g, Eq. 8) or "none" (the Eq. 7 sum, the
             "no weight network" ablation).
-        tau: Threshold of the target T = smooth_step(tau - os); None = the running
-            median of os ([decision], no per-task tuning).
-        gamma: Width of the smooth-step, > 0 ([decision] default 1.0).
-        tau_window: Timesteps covered by the running median.
+        tau: Threshold of the target T = smooth_step(tau - x) on the relative
+            observation spread x (``rsp_core``), or ``"median"``: the running median
+            of x. [decision, revised] default 0.25: identical observations (x = 0)
+            give T = 1, a spread of tau + gamma / 2 or more gives T = 0.
+        gamma: Width of the smooth-step, > 0 ([decision, revised] default 0.5).
+        tau_window: Timesteps covered by the running median (``tau="median"``).
         share_trunk: Put the individual heads on the shared policy's trunk instead
             of a separate individual trunk ([decision] default False).
         shared_agent_id: Feed the agent-ID one-hot to the shared network, as the base
@@ -45,8 +74,8 @@ class RSPOptions:
 
     beta: float = 0.01
     gate: str = "learned"
-    tau: float | None = None
-    gamma: float = 1.0
+    tau: float | str = 0.25
+    gamma: float = 0.5
     tau_window: int = 10_000
     share_trunk: bool = False
     shared_agent_id: bool = True
@@ -61,16 +90,8 @@ class RSPOptions:
             raise ValueError(f"RSP beta must be >= 0, got {self.beta!r}")
         if self.gate not in GATES:
             raise ValueError(f"RSP gate must be one of {GATES}, got {self.gate!r}")
-        if self.tau is not None and not (
-            isinstance(self.tau, (int, float)) and math.isfinite(self.tau)
-        ):
-            raise ValueError(
-                f"RSP tau must be a finite number or None, got {self.tau!r}"
-            )
-        if not (isinstance(self.gamma, (int, float)) and self.gamma > 0):
-            raise ValueError(
-                f"RSP gamma (smooth-step width) must be > 0, got {self.gamma!r}"
-            )
+        object.__setattr__(self, "tau", check_tau(self.tau))
+        object.__setattr__(self, "gamma", check_gamma(self.gamma))
         if not (isinstance(self.tau_window, int) and self.tau_window >= 1):
             raise ValueError(
                 f"RSP tau_window must be an int >= 1, got {self.tau_window!r}"

@@ -1,4 +1,4 @@
-"""Learner piece computing RSP's preference target T^t = smooth_step(tau - os^t)."""
+"""Learner piece adding RSP's preference target T^t = smooth_step(tau - x^t)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,11 @@ from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.utils.annotations import override
 
 from rsp_rllib import constants as C
-from rsp_rllib.metrics import alive_from_infos, observation_similarity
-from rsp_rllib.nn.smooth_step import smooth_step
+from rsp_rllib.algorithms.rsp_core import PreferenceTarget
+from rsp_rllib.algorithms.rsp_options import RSPOptions
+from rsp_rllib.metrics import alive_from_infos
+
+_DEFAULTS = RSPOptions()
 
 
 def raw_observations(observations: Any) -> np.ndarray:
@@ -30,19 +33,22 @@ def raw_observations(observations: Any) -> np.ndarray:
 
 
 class PreferenceTargetConnector(ConnectorV2):
-    """Adds ``rsp_obs_similarity``, ``rsp_pref_target`` and ``rsp_pref_tau`` columns.
+    """Adds ``rsp_obs_similarity``, ``rsp_rel_spread``, ``rsp_pref_target`` and
+    ``rsp_pref_tau`` columns to a multi-agent train batch.
 
-    For every timestep t of a multi-agent episode the n agents' raw observations are
-    stacked into an n x L matrix and os^t (mean over columns of the population std
-    across agents) is computed; the target is ``T^t = smooth_step(tau - os^t, gamma)``,
-    the same for every agent at t, so that more similar observations (lower os) push
-    the gate towards the individual policy. With ``tau=None`` the threshold is the
-    median of the os values of the last ``tau_window`` timesteps seen (this batch
-    included); that history is part of the connector's state (checkpointed).
+    For every timestep t of a multi-agent episode the n agents' raw observations
+    (dead agents left out) go to RSP's shared core,
+    ``rsp_rllib.algorithms.rsp_core.PreferenceTarget``, which QMIX-RSP's learner
+    calls too: os^t (the paper's metric), the relative spread x^t and the target
+    ``T^t = smooth_step(tau - x^t, gamma)``, the same for every agent at t, so that
+    more similar observations push the gate towards the individual policy. All
+    episodes of a batch go in one call; the core's running feature statistics (and
+    running median with ``tau="median"``) are this piece's state, checkpointed by
+    ``RSPPPOTorchLearner``.
 
     Args:
-        tau: Fixed threshold, or None for the running median.
-        gamma: Width of the smooth-step, > 0.
+        tau: Threshold on x, or ``"median"``; default ``RSPOptions().tau``.
+        gamma: Width of the smooth-step, > 0; default ``RSPOptions().gamma``.
         tau_window: How many recent timesteps the running median covers.
     """
 
@@ -51,55 +57,32 @@ class PreferenceTargetConnector(ConnectorV2):
         input_observation_space=None,
         input_action_space=None,
         *,
-        tau: float | None,
-        gamma: float,
-        tau_window: int = 10_000,
+        tau: float | str = _DEFAULTS.tau,
+        gamma: float = _DEFAULTS.gamma,
+        tau_window: int = _DEFAULTS.tau_window,
         **kwargs,
     ) -> None:
         super().__init__(input_observation_space, input_action_space, **kwargs)
-        if not gamma > 0:
-            raise ValueError(f"gamma must be > 0, got {gamma!r}")
-        if tau_window < 1:
-            raise ValueError(f"tau_window must be >= 1, got {tau_window!r}")
-        self.tau = tau
-        self.gamma = float(gamma)
-        self._history = np.zeros(tau_window, np.float64)
-        self._count = 0  # Total values ever pushed.
-
-    # -- running median ---------------------------------------------------------
-    def _push(self, values: np.ndarray) -> None:
-        cap = self._history.shape[0]
-        values = values[-cap:]
-        pos = (self._count + np.arange(values.shape[0])) % cap
-        self._history[pos] = values
-        self._count += values.shape[0]
-
-    def current_tau(self) -> float:
-        """The threshold in force (fixed, or the median of the history)."""
-        if self.tau is not None:
-            return float(self.tau)
-        filled = min(self._count, self._history.shape[0])
-        if filled == 0:
-            raise RuntimeError("running-median tau requested before any os was seen")
-        return float(np.median(self._history[:filled]))
+        self.core = PreferenceTarget(tau, gamma, tau_window)
 
     @override(ConnectorV2)
     def get_state(self, components=None, *, not_components=None, **kwargs):
-        return {"history": self._history.copy(), "count": self._count}
+        return self.core.get_state()
 
     @override(ConnectorV2)
     def set_state(self, state: dict[str, Any]) -> None:
-        self._history = np.asarray(state["history"], np.float64).copy()
-        self._count = int(state["count"])
+        self.core.set_state(state)
 
-    # -- the piece --------------------------------------------------------------
     @staticmethod
-    def episode_similarity(agent_episodes: Sequence[Any]) -> np.ndarray:
-        """os^t ``[T]`` for one multi-agent episode's single-agent episodes."""
+    def episode_observations(
+        agent_episodes: Sequence[Any],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Raw observations ``[T, n, L]`` and alive flags ``[T, n]`` of one
+        multi-agent episode's single-agent episodes."""
         lengths = {len(sa) for sa in agent_episodes}
         if len(lengths) != 1:
             raise ValueError(
-                "RSP's observation similarity needs all agents to act at every "
+                "RSP's preference target needs all agents to act at every "
                 f"timestep of an episode; got per-agent lengths "
                 f"{[len(sa) for sa in agent_episodes]}"
             )
@@ -112,42 +95,43 @@ class PreferenceTargetConnector(ConnectorV2):
                 for sa in agent_episodes
             ],
             axis=1,
-        )  # [T, n, L]
+        )
         alive = np.stack(
             [
                 alive_from_infos(sa.get_infos(slice(0, t_len)), C.INFO_ALIVE_KEY)
                 for sa in agent_episodes
             ],
             axis=1,
-        )  # [T, n]
-        if alive.all():
-            return observation_similarity(obs)
-        # SMAC-style dead agents (alive=False in their info) are left out of the
-        # spread; a timestep with no agent alive gets os 0.
-        return np.nan_to_num(observation_similarity(obs, alive), nan=0.0)
+        )
+        return obs, alive
 
     @override(ConnectorV2)
     def __call__(
         self, *, rl_module, batch, episodes, explore=None, shared_data=None, **kwargs
     ) -> Any:
-        if C.PREF_TARGET in batch:
+        if C.PREF_TARGET in batch or not episodes:
             return batch
-        per_episode = []
-        for episode in episodes:
-            agent_episodes = [episode.agent_episodes[aid] for aid in episode.agent_ids]
-            per_episode.append(
-                (agent_episodes, self.episode_similarity(agent_episodes))
-            )
-        if self.tau is None and per_episode:
-            self._push(np.concatenate([os_t for _, os_t in per_episode]))
-        tau = self.current_tau() if per_episode else 0.0
-        for agent_episodes, os_t in per_episode:
-            target = smooth_step(tau - os_t, self.gamma).astype(np.float32)
-            os32 = os_t.astype(np.float32)
-            taus = np.full_like(os32, tau)
+        per_episode = [
+            [episode.agent_episodes[aid] for aid in episode.agent_ids]
+            for episode in episodes
+        ]
+        arrays = [self.episode_observations(eps) for eps in per_episode]
+        lengths = [obs.shape[0] for obs, _ in arrays]
+        out = self.core.compute(
+            np.concatenate([obs for obs, _ in arrays]),
+            np.concatenate([alive for _, alive in arrays]),
+        )
+        bounds = np.cumsum([0, *lengths])
+        columns = {
+            C.OBS_SIMILARITY: out.os.numpy(),
+            C.REL_SPREAD: out.spread.numpy(),
+            C.PREF_TARGET: out.target.numpy(),
+        }
+        for i, agent_episodes in enumerate(per_episode):
+            lo, hi = bounds[i], bounds[i + 1]
+            taus = np.full(hi - lo, out.tau, np.float32)
             for sa in agent_episodes:
-                n = len(sa)
-                self.add_n_batch_items(batch, C.OBS_SIMILARITY, os32, n, sa)
-                self.add_n_batch_items(batch, C.PREF_TARGET, target, n, sa)
-                self.add_n_batch_items(batch, C.PREF_TAU, taus, n, sa)
+                for key, col in columns.items():
+                    self.add_n_batch_items(batch, key, col[lo:hi], hi - lo, sa)
+                self.add_n_batch_items(batch, C.PREF_TAU, taus, hi - lo, sa)
         return batch

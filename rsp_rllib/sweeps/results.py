@@ -78,7 +78,13 @@ _METRIC_FIELDS = [
     "epsilon",
     "rsp_pref_loss",
     "rsp_gate_mean",
+    "rsp_gate_p10",
+    "rsp_gate_p90",
     "rsp_pref_target_mean",
+    "rsp_pref_target_p10",
+    "rsp_pref_target_p90",
+    "rsp_gate_target_corr",
+    "rsp_rel_spread_mean",
     "rsp_tau",
 ]
 #: Per-agent mean gate g_a, agent order of the env's ``possible_agents``.

@@ -106,66 +106,83 @@ def test_learner_columns_line_up_with_observation_rows(config):
     np.testing.assert_array_equal(idx, obs[:, 0].astype(int))
 
 
-def test_preference_target_is_smooth_step_of_tau_minus_os(config):
+def episode_obs(episode, t_len):
+    """The raw observations ``[T, n, L]`` of one test episode."""
+    return np.stack(
+        [
+            np.stack(
+                [
+                    episode.agent_episodes[a].get_observations(t)[C.OBS_KEY]
+                    for a in AGENTS
+                ]
+            )
+            for t in range(t_len)
+        ]
+    )
+
+
+def reference_spread(obs, alive):
+    """x^t by the spec's words, in plain numpy (float64)."""
+    w = alive.astype(np.float64)
+    flat, fw = obs.reshape(-1, obs.shape[-1]), w.reshape(-1)
+    mean = (flat * fw[:, None]).sum(0) / fw.sum()
+    sigma = np.sqrt((((flat - mean) ** 2) * fw[:, None]).sum(0) / fw.sum())
+    keep = sigma > 1e-6
+    n = w.sum(1, keepdims=True)
+    m = (obs * w[..., None]).sum(1) / n
+    spread = np.sqrt((((obs - m[:, None]) ** 2) * w[..., None]).sum(1) / n)
+    return (spread[:, keep] / sigma[keep]).mean(-1)
+
+
+def test_preference_target_is_smooth_step_of_tau_minus_relative_spread(config):
     rng = np.random.default_rng(1)
     episodes = [make_episode(rng, 6)]
-    expected_os = observation_similarity(
-        np.stack(
-            [
-                np.stack(
-                    [
-                        episodes[0].agent_episodes[a].get_observations(t)[C.OBS_KEY]
-                        for a in AGENTS
-                    ]
-                )
-                for t in range(6)
-            ]
-        )
-    )
+    obs = episode_obs(episodes[0], 6)
+    expected_os = observation_similarity(obs)
+    expected_x = reference_spread(obs, np.ones((6, 3), bool))
     batch = run_learner_pipeline(config, episodes)[C.SHARED_MODULE_ID]
     os_col = np.asarray(batch[C.OBS_SIMILARITY]).reshape(3, 6)  # one block per agent
-    for row in os_col:
+    x_col = np.asarray(batch[C.REL_SPREAD]).reshape(3, 6)
+    for row, x_row in zip(os_col, x_col, strict=True):
         np.testing.assert_allclose(row, expected_os, rtol=1e-5)
+        np.testing.assert_allclose(x_row, expected_x, rtol=1e-5)
     target = np.asarray(batch[C.PREF_TARGET]).reshape(3, 6)
     np.testing.assert_allclose(
-        target[0], smooth_step(0.5 - expected_os, 2.0), rtol=1e-5
+        target[0], smooth_step(0.5 - expected_x, 2.0), rtol=1e-5, atol=1e-6
     )
     assert np.all(np.asarray(batch[C.PREF_TAU]) == 0.5)
 
 
-def test_dead_agents_are_left_out_of_the_preference_targets_os(config):
+def test_dead_agents_are_left_out_of_the_preference_target(config):
     rng = np.random.default_rng(2)
     episodes = [make_episode(rng, 6, dead_from=3)]
-    obs = np.stack(
-        [
-            np.stack(
-                [
-                    episodes[0].agent_episodes[a].get_observations(t)[C.OBS_KEY]
-                    for a in AGENTS
-                ]
-            )
-            for t in range(6)
-        ]
-    )
+    obs = episode_obs(episodes[0], 6)
     alive = np.ones((6, 3), bool)
     alive[3:, 2] = False
     expected = observation_similarity(obs, alive)
     assert not np.allclose(expected[3:], observation_similarity(obs)[3:])
     batch = run_learner_pipeline(config, episodes)[C.SHARED_MODULE_ID]
     os_col = np.asarray(batch[C.OBS_SIMILARITY]).reshape(3, 6)
-    for row in os_col:
+    x_col = np.asarray(batch[C.REL_SPREAD]).reshape(3, 6)
+    for row, x_row in zip(os_col, x_col, strict=True):
         np.testing.assert_allclose(row, expected, rtol=1e-5)
+        np.testing.assert_allclose(x_row, reference_spread(obs, alive), rtol=1e-5)
 
 
-def test_running_median_tau_and_its_state():
-    piece = PreferenceTargetConnector(tau=None, gamma=1.0, tau_window=4)
-    piece._push(np.array([1.0, 2.0, 3.0]))
-    assert piece.current_tau() == 2.0
-    piece._push(np.array([10.0, 11.0, 12.0]))  # Window keeps the last 4.
-    assert piece.current_tau() == pytest.approx(np.median([3.0, 10.0, 11.0, 12.0]))
-    clone = PreferenceTargetConnector(tau=None, gamma=1.0, tau_window=4)
+def test_connector_defaults_and_state_round_trip(config):
+    piece = PreferenceTargetConnector()
+    assert piece.core.tau == 0.25 and piece.core.gamma == 0.5
+    rng = np.random.default_rng(3)
+    pipeline_batch = run_learner_pipeline(config, [make_episode(rng, 5)])
+    assert C.PREF_TARGET in pipeline_batch[C.SHARED_MODULE_ID]
+    piece.core.compute(rng.normal(size=(5, 3, L)))
+    clone = PreferenceTargetConnector()
     clone.set_state(piece.get_state())
-    assert clone.current_tau() == piece.current_tau()
+    probe = rng.normal(size=(4, 3, L))
+    np.testing.assert_array_equal(
+        clone.core.compute(probe, update=False).target,
+        piece.core.compute(probe, update=False).target,
+    )
 
 
 def test_unknown_agent_is_a_clear_error():

@@ -5,7 +5,7 @@ import torch
 from ray.rllib.core.columns import Columns
 
 from rsp_rllib import constants as C
-from rsp_rllib.algorithms.mappo.mappo_learner import preference_loss
+from rsp_rllib.algorithms.rsp_core import preference_loss
 from rsp_rllib.rl_modules import (
     IndividualPolicyModule,
     RSPPolicyModule,

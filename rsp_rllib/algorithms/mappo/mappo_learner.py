@@ -12,33 +12,14 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms import rsp_core
 from rsp_rllib.algorithms.divergence import (
     TrainingDivergedError,
     check_finite_gradients,
     check_finite_loss,
 )
+from rsp_rllib.algorithms.rsp_core import preference_loss
 from rsp_rllib.algorithms.rsp_options import RSPOptions
-
-
-def preference_loss(
-    gate: torch.Tensor, target: torch.Tensor, n_agents: int, mask: torch.Tensor | None
-) -> torch.Tensor:
-    """L_pre = sum over agents of |g_a^t - T^t|, averaged over timesteps.
-
-    With one row per (agent, timestep), that is ``n_agents`` times the (masked) mean
-    of ``|g - T|`` over rows. No gradient flows through ``target``.
-
-    Args:
-        gate: g ``[B]``.
-        target: T ``[B]``.
-        n_agents: n.
-        mask: optional bool ``[B]`` of valid rows.
-    """
-    err = (gate - target.detach()).abs()
-    if mask is None:
-        return n_agents * err.mean()
-    return n_agents * err[mask].sum() / mask.sum().clamp(min=1)
-
 
 #: Key of the learner connector pipeline's state inside ``Learner.get_state()``.
 #: RLlib 2.60's Learner does not checkpoint its learner connector; the
@@ -187,32 +168,15 @@ class RSPPPOTorchLearner(PPOTorchLearner):
         )
 
     def _log_rsp(self, module_id, n_agents, batch, gate, l_pre, mask) -> None:
-        with torch.no_grad():
-            # Rows may be [B] (MLP trunks) or [B, T] (GRU trunks): flatten.
-            gate = gate.reshape(-1)
-            w = (
-                torch.ones_like(gate)
-                if mask is None
-                else mask.reshape(-1).to(gate.dtype)
-            )
-            idx = batch[C.AGENT_INDEX].long().reshape(-1)
-            col = {
-                k: batch[k].reshape(-1)
-                for k in (C.PREF_TARGET, C.PREF_TAU, C.OBS_SIMILARITY)
-            }
-            sums = torch.zeros(n_agents, device=gate.device).index_add_(
-                0, idx, gate * w
-            )
-            counts = torch.zeros(n_agents, device=gate.device).index_add_(0, idx, w)
-            per_agent = sums / counts.clamp(min=1)
-            total = w.sum().clamp(min=1)
-            stats = {
-                C.PREF_LOSS: l_pre.detach(),
-                C.GATE_MEAN: (gate * w).sum() / total,
-                C.PREF_TARGET_MEAN: (col[C.PREF_TARGET] * w).sum() / total,
-                C.PREF_TAU_MEAN: (col[C.PREF_TAU] * w).sum() / total,
-                C.OBS_SIM_MEAN: (col[C.OBS_SIMILARITY] * w).sum() / total,
-            }
-            for i in range(n_agents):
-                stats[C.GATE_MEAN_AGENT.format(i)] = per_agent[i]
+        stats = rsp_core.rsp_metrics(
+            gate=gate,
+            agent_index=batch[C.AGENT_INDEX],
+            n_agents=n_agents,
+            target=batch[C.PREF_TARGET],
+            spread=batch[C.REL_SPREAD],
+            os=batch[C.OBS_SIMILARITY],
+            tau=batch[C.PREF_TAU].reshape(-1)[0],
+            l_pre=l_pre,
+            mask=mask,
+        )
         self.metrics.log_dict(stats, key=module_id, window=1)

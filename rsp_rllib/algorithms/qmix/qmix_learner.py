@@ -1,4 +1,4 @@
-"""Framework-agnostic QMIX learner logic: target syncing, train batch, running tau.
+"""Framework-agnostic QMIX learner logic: target syncing, train batch, RSP target.
 
 The torch loss lives in ``torch/qmix_torch_learner.py``.
 """
@@ -20,6 +20,7 @@ from ray.rllib.utils.metrics import (
 )
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms import rsp_core
 from rsp_rllib.algorithms.qmix import replay as R
 
 #: Key of the QMIX learner's own state inside ``Learner.get_state()``.
@@ -38,7 +39,8 @@ def build_train_batch(
     ``Columns.OBS`` ``{OBS_KEY: [B, T+1, n, L], ACTION_MASK_KEY: [B, T+1, n, A]}``,
     ``STATE_KEY`` ``[B, T+1, S]`` (when stored), ``Columns.ACTIONS`` ``[B, T, n]``,
     ``Columns.REWARDS`` ``[B, T]``, ``Columns.TERMINATEDS`` ``[B, T]``,
-    ``Columns.LOSS_MASK`` ``[B, T]`` and ``rsp_obs_similarity`` ``[B, T+1]``.
+    ``Columns.LOSS_MASK`` ``[B, T]`` and, when a sampled episode had a dead agent,
+    ``rsp_alive`` ``[B, T+1, n]``.
     """
     terminated = sample[R.TERMINATED]
     if time_limit_terminal:
@@ -51,8 +53,9 @@ def build_train_batch(
         Columns.REWARDS: sample[R.REWARD],
         Columns.TERMINATEDS: terminated,
         Columns.LOSS_MASK: sample[R.FILLED],
-        C.OBS_SIMILARITY: sample[R.OBS_SIM],
     }
+    if R.ALIVE in sample:
+        data[C.ALIVE] = sample[R.ALIVE]
     if R.STATE in sample:
         data[C.STATE_KEY] = sample[R.STATE]
     return MultiAgentBatch(
@@ -61,42 +64,8 @@ def build_train_batch(
     )
 
 
-class RunningMedian:
-    """Median of the last ``window`` values pushed (RSP's default tau).
-
-    Args:
-        window: How many recent values count.
-    """
-
-    def __init__(self, window: int) -> None:
-        if window < 1:
-            raise ValueError(f"tau_window must be >= 1, got {window!r}")
-        self._history = np.zeros(window, np.float64)
-        self._count = 0
-
-    def push(self, values: np.ndarray) -> None:
-        cap = self._history.shape[0]
-        values = np.asarray(values, np.float64).reshape(-1)[-cap:]
-        pos = (self._count + np.arange(values.shape[0])) % cap
-        self._history[pos] = values
-        self._count += values.shape[0]
-
-    def value(self) -> float:
-        filled = min(self._count, self._history.shape[0])
-        if filled == 0:
-            raise RuntimeError("running median requested before any value was pushed")
-        return float(np.median(self._history[:filled]))
-
-    def get_state(self) -> dict[str, Any]:
-        return {"history": self._history.copy(), "count": self._count}
-
-    def set_state(self, state: dict[str, Any]) -> None:
-        self._history = np.asarray(state["history"], np.float64).copy()
-        self._count = int(state["count"])
-
-
 class QMIXLearner(Learner):
-    """Creates and syncs target networks; keeps the RSP threshold tau.
+    """Creates and syncs target networks; keeps RSP's preference target.
 
     Target networks (agent network and mixer, both ``TargetNetworkAPI``) are
     copied from the main networks every ``config.target_update_interval`` episodes
@@ -116,13 +85,8 @@ class QMIXLearner(Learner):
         )
         self._last_target_update_episode = 0
         self._num_target_updates = 0
-        self._tau_median = RunningMedian(self._rsp_tau_window())
-
-    def _rsp_tau_window(self) -> int:
-        from rsp_rllib.algorithms.rsp_options import RSPOptions
-
-        options = RSPOptions.from_algorithm_config(self.config)
-        return 10_000 if options is None else options.tau_window
+        #: RSP's preference target and its running statistics (None without RSP).
+        self.rsp_target = rsp_core.preference_target_from_config(self.config)
 
     @override(Learner)
     def rl_module_required_apis(self) -> list[type]:
@@ -162,8 +126,9 @@ class QMIXLearner(Learner):
         state[_STATE_KEY] = {
             "last_target_update_episode": self._last_target_update_episode,
             "num_target_updates": self._num_target_updates,
-            "tau_median": self._tau_median.get_state(),
         }
+        if self.rsp_target is not None:
+            state[_STATE_KEY]["pref_target"] = self.rsp_target.get_state()
         return state
 
     @override(Learner)
@@ -173,4 +138,12 @@ class QMIXLearner(Learner):
         if own is not None:
             self._last_target_update_episode = int(own["last_target_update_episode"])
             self._num_target_updates = int(own["num_target_updates"])
-            self._tau_median.set_state(own["tau_median"])
+            if self.rsp_target is not None:
+                if "pref_target" not in own:
+                    raise ValueError(
+                        "QMIX checkpoint holds no RSP preference-target state (it "
+                        "was written without RSP, or by an older rsp_rllib): "
+                        "restore into an algorithm built with the checkpoint's "
+                        "config"
+                    )
+                self.rsp_target.set_state(own["pref_target"])

@@ -22,7 +22,6 @@ import numpy as np
 
 from rsp_rllib import constants as C
 from rsp_rllib.connectors.preference_target import raw_observations
-from rsp_rllib.metrics import observation_similarity
 
 TEAM_REWARDS = ("mean", "sum")
 
@@ -34,7 +33,7 @@ ACTIONS = "actions"
 REWARD = "reward"
 TERMINATED = "terminated"
 FILLED = "filled"
-OBS_SIM = "obs_similarity"
+ALIVE = "alive"
 LENGTHS = "lengths"
 
 
@@ -196,14 +195,6 @@ class JointEpisode:
         )
 
 
-def _episode_similarity(ep: JointEpisode) -> np.ndarray:
-    """os^t ``[T+1]`` of an episode, dead agents left out (0 where none is alive)."""
-    if ep.alive is None or ep.alive.all():
-        return observation_similarity(ep.obs).astype(np.float32)
-    os_t = observation_similarity(ep.obs, ep.alive)
-    return np.nan_to_num(os_t, nan=0.0).astype(np.float32)
-
-
 @dataclasses.dataclass
 class _Stored:
     obs: np.ndarray
@@ -212,7 +203,7 @@ class _Stored:
     actions: np.ndarray
     reward: np.ndarray  # [T] team reward
     terminated: bool
-    os: np.ndarray  # [T+1]
+    alive: np.ndarray | None  # bool [T+1, n]; None: every agent alive throughout
 
 
 class EpisodeReplayBuffer:
@@ -277,7 +268,7 @@ class EpisodeReplayBuffer:
                 actions=ep.actions,
                 reward=ep.team_rewards(self.team_reward),
                 terminated=bool(ep.terminated),
-                os=_episode_similarity(ep),
+                alive=(None if ep.alive is None or ep.alive.all() else ep.alive.copy()),
             )
             if len(self._items) < self.capacity:
                 self._items.append(item)
@@ -324,6 +315,12 @@ class EpisodeReplayBuffer:
                     f"{key}={getattr(self, key)!r}: restore into an algorithm built "
                     "with the checkpoint's config"
                 )
+        if state["items"] and "alive" not in state["items"][0]:
+            raise ValueError(
+                "replay checkpoint was written by an rsp_rllib that stored the raw "
+                "observation similarity per episode instead of the alive mask; "
+                "restore it with that version, or start a new run"
+            )
         self._items = [_Stored(**it) for it in state["items"]]
         self._next = int(state["next"])
         self.num_added = int(state["num_added"])
@@ -354,7 +351,8 @@ class EpisodeReplayBuffer:
             all ones), ``state`` ``[B, T+1, S]`` (if stored), ``actions``
             ``[B, T, n]`` int64, ``reward`` ``[B, T]``, ``terminated`` ``[B, T]``
             (1.0 at the last step of a terminated episode), ``filled`` ``[B, T]``
-            (1.0 where the episode has a step), ``obs_similarity`` ``[B, T+1]``,
+            (1.0 where the episode has a step), ``alive`` bool ``[B, T+1, n]`` (only
+            when a sampled episode had a dead agent),
             ``lengths`` ``[B]`` int64. Each episode's final observation sits at its
             own index ``lengths[b]``.
 
@@ -385,7 +383,6 @@ def pad_episodes(items: Sequence[_Stored]) -> dict[str, np.ndarray]:
             AVAIL: np.stack([it.avail for it in items]),
             ACTIONS: np.stack([it.actions for it in items]),
             REWARD: np.stack([it.reward for it in items]),
-            OBS_SIM: np.stack([it.os for it in items]),
             FILLED: np.ones((b, t), np.float32),
         }
         if first.state is not None:
@@ -396,7 +393,6 @@ def pad_episodes(items: Sequence[_Stored]) -> dict[str, np.ndarray]:
             AVAIL: np.ones((b, t + 1, n, a), np.float32),
             ACTIONS: np.zeros((b, t, n), np.int64),
             REWARD: np.zeros((b, t), np.float32),
-            OBS_SIM: np.zeros((b, t + 1), np.float32),
             FILLED: np.zeros((b, t), np.float32),
         }
         if first.state is not None:
@@ -407,10 +403,15 @@ def pad_episodes(items: Sequence[_Stored]) -> dict[str, np.ndarray]:
             out[AVAIL][i, : n_t + 1] = it.avail
             out[ACTIONS][i, :n_t] = it.actions
             out[REWARD][i, :n_t] = it.reward
-            out[OBS_SIM][i, : n_t + 1] = it.os
             out[FILLED][i, :n_t] = 1.0
             if it.state is not None:
                 out[STATE][i, : n_t + 1] = it.state
+    if any(it.alive is not None for it in items):
+        # Padding and all-alive episodes: every agent alive.
+        out[ALIVE] = np.ones((b, t + 1, n), bool)
+        for i, it in enumerate(items):
+            if it.alive is not None:
+                out[ALIVE][i, : it.alive.shape[0]] = it.alive
     term = np.zeros((b, t), np.float32)
     for i, it in enumerate(items):
         if it.terminated:

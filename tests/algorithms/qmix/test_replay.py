@@ -65,36 +65,44 @@ def test_train_batch_time_limit_terminal(time_limit_terminal):
     np.testing.assert_array_equal(sample[R.TERMINATED], before)  # Not modified.
 
 
-def test_team_reward_sum_and_obs_similarity():
+def test_team_reward_sum_and_no_alive_mask_when_all_alive():
     buf = EpisodeReplayBuffer(4, team_reward="sum")
-    ep = episode(2)
-    ep.obs[:, 1] += 2.0  # Agents differ by 2 in every feature: os = 1.
-    buf.add([ep])
+    buf.add([episode(2)])
     batch = buf.sample(1)
     np.testing.assert_allclose(batch[R.REWARD][0], [1.0, 5.0])
-    np.testing.assert_allclose(batch[R.OBS_SIM][0], [1.0, 1.0, 1.0])
+    assert R.ALIVE not in batch  # All alive: the learner needs no mask.
 
 
-def test_dead_agents_are_left_out_of_os():
-    from rsp_rllib.metrics import observation_similarity
-
-    rng = np.random.default_rng(0)
+def test_dead_agents_reach_the_batch_as_the_alive_mask():
     ep = episode(4, n=3)
-    ep.obs = rng.normal(size=ep.obs.shape).astype(np.float32)
     alive = np.ones((5, 3), bool)
     alive[2:, 1] = False
-    alive[4, :] = False  # Nobody alive at the last step: os 0.
     ep.alive = alive
     ep.validate()
+    short = episode(2, n=3)  # All alive, padded to T = 4.
     buf = EpisodeReplayBuffer(4, seed=0)
-    buf.add([ep])
-    got = buf.sample(1)[R.OBS_SIM][0]
-    expected = observation_similarity(ep.obs, alive)
-    np.testing.assert_allclose(got[:4], expected[:4], rtol=1e-6)
-    assert got[4] == 0.0
-    assert not np.allclose(got[2:4], observation_similarity(ep.obs)[2:4])
+    buf.add([ep, short])
+    batch = buf.sample(2)
+    lengths = batch[R.LENGTHS]
+    got = batch[R.ALIVE]
+    np.testing.assert_array_equal(got[int(np.argmax(lengths))], alive)
+    assert got[int(np.argmin(lengths))].all()
+    restored = EpisodeReplayBuffer(4, seed=0)
+    restored.set_state(buf.get_state())
+    np.testing.assert_array_equal(restored.sample(2)[R.ALIVE].shape, got.shape)
     with pytest.raises(ValueError, match="alive must start with"):
         episode(4, n=3).__class__(**{**ep.__dict__, "alive": np.ones((3, 3), bool)})
+
+
+def test_old_replay_state_is_a_clear_error():
+    buf = EpisodeReplayBuffer(4)
+    buf.add([episode(2)])
+    state = buf.get_state()
+    for item in state["items"]:
+        item["os"] = np.zeros(3, np.float32)
+        del item["alive"]
+    with pytest.raises(ValueError, match="raw observation similarity"):
+        EpisodeReplayBuffer(4).set_state(state)
 
 
 def test_fifo_capacity():

@@ -19,15 +19,15 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms import rsp_core
 from rsp_rllib.algorithms.divergence import (
     check_finite_gradients,
     check_finite_loss,
 )
-from rsp_rllib.algorithms.mappo.mappo_learner import preference_loss
 from rsp_rllib.algorithms.qmix.qmix_learner import QMIXLearner
+from rsp_rllib.algorithms.rsp_core import preference_loss
 from rsp_rllib.algorithms.rsp_options import RSPOptions
 from rsp_rllib.nn.action_selection import masked_argmax
-from rsp_rllib.nn.smooth_step import smooth_step
 
 
 def td_lambda_targets(
@@ -207,51 +207,44 @@ class QMIXTorchLearner(QMIXLearner, TorchLearner):
         mask: torch.Tensor,
         stats: dict[str, Any],
     ) -> torch.Tensor:
-        """beta * L_pre with T^t = smooth_step(tau - os^t) (no gradient through T).
+        """beta * L_pre with RSP's shared target (``rsp_core``; no gradient in T).
 
         Args:
             gate: g ``[B, T, n]``.
             mask: ``[B, T]`` valid steps.
         """
         options = RSPOptions.from_algorithm_config(config)
-        if options is None:
+        if options is None or self.rsp_target is None:
             raise ValueError(
                 f"module {module_id!r} has an RSP gate but the config has no RSP "
-                f"options under learner_config_dict[{C.RSP_LEARNER_CONFIG_KEY!r}]; "
-                "build the config with QMIXConfig().rsp(...)"
+                f"options with a learned gate under "
+                f"learner_config_dict[{C.RSP_LEARNER_CONFIG_KEY!r}]; build the "
+                "config with QMIXConfig().rsp(...)"
             )
-        t = gate.shape[1]
-        n = gate.shape[2]
-        os_t = batch[C.OBS_SIMILARITY][:, :t].to(gate.dtype)  # [B, T]
-        valid = mask > 0
-        if options.tau is None:
-            self._tau_median.push(os_t[valid].detach().cpu().numpy())
-            tau = self._tau_median.value()
-        else:
-            tau = float(options.tau)
+        t, n = gate.shape[1], gate.shape[2]
+        alive = batch.get(C.ALIVE)
         with torch.no_grad():
-            target = smooth_step(tau - os_t, options.gamma)  # [B, T]
-        rows = valid.unsqueeze(-1).expand_as(gate)
+            out = self.rsp_target.compute(
+                batch[Columns.OBS][C.OBS_KEY][:, :t],
+                None if alive is None else alive[:, :t],
+                mask,
+            )
+        rows = (mask > 0).unsqueeze(-1).expand_as(gate)
+        target = out.target.to(gate.dtype).unsqueeze(-1).expand_as(gate)
         l_pre = preference_loss(
-            gate.reshape(-1),
-            target.unsqueeze(-1).expand_as(gate).reshape(-1),
-            n,
-            rows.reshape(-1),
+            gate.reshape(-1), target.reshape(-1), n, rows.reshape(-1)
         )
-        with torch.no_grad():
-            w = rows.to(gate.dtype)
-            total = w.sum().clamp(min=1.0)
-            per_agent = (gate * w).sum((0, 1)) / w.sum((0, 1)).clamp(min=1.0)
-            n_valid = mask.sum().clamp(min=1.0)
-            stats.update(
-                {
-                    C.PREF_LOSS: l_pre.detach(),
-                    C.GATE_MEAN: (gate * w).sum() / total,
-                    C.PREF_TARGET_MEAN: (target * mask).sum() / n_valid,
-                    C.PREF_TAU_MEAN: tau,
-                    C.OBS_SIM_MEAN: (os_t * mask).sum() / n_valid,
-                }
+        stats.update(
+            rsp_core.rsp_metrics(
+                gate=gate,
+                agent_index=torch.arange(n).expand_as(gate),
+                n_agents=n,
+                target=target,
+                spread=out.spread.unsqueeze(-1).expand_as(gate),
+                os=out.os.unsqueeze(-1).expand_as(gate),
+                tau=out.tau,
+                l_pre=l_pre,
+                mask=rows,
             )
-            for i in range(n):
-                stats[C.GATE_MEAN_AGENT.format(i)] = per_agent[i]
+        )
         return options.beta * l_pre
