@@ -93,6 +93,7 @@ def random_play(task: str, steps: int, seed: int = 0) -> dict[str, float]:
     x = np.concatenate([p.spread.numpy() for p in per_ep])
     t = np.concatenate([p.target.numpy() for p in per_ep])
     within = [float(p.target.std()) for p in per_ep if p.target.numel() > 1]
+    alive = np.concatenate([a for _, a in episodes])
     sigma = core.sigma().numpy()
     return {
         "x_mean": float(x.mean()),
@@ -102,6 +103,8 @@ def random_play(task: str, steps: int, seed: int = 0) -> dict[str, float]:
         "T_p10": float(np.quantile(t, 0.1)),
         "T_p90": float(np.quantile(t, 0.9)),
         "T_std_within_episode": float(np.mean(within)) if within else 0.0,
+        # Timesteps with fewer than 2 agents alive have no spread: x = 0, T = 1.
+        "frac_steps_lt2_alive": float((alive.sum(1) < 2).mean()),
         "informative_features": f"{int((sigma > 1e-6).sum())}/{sigma.size}",
         "steps": steps,
         "episodes": len(episodes),
@@ -212,6 +215,9 @@ def main(argv: list[str] | None = None) -> int:
         ]
         new = pd.concat([old, new], ignore_index=True)
     new = new.sort_values(["task", "phase"]).reset_index(drop=True)
+    for col in ("steps", "episodes", "seeds"):
+        if col in new:
+            new[col] = new[col].astype("Int64")
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(csv, new.to_csv(index=False).encode())
     md = [
@@ -223,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         "`random` = uniformly random valid actions, other phases = the last "
         "training iteration of MAPPO-RSP / QMIX-RSP (mean over seeds).",
         "",
-        new.to_markdown(index=False, floatfmt=".3f"),
+        new.to_markdown(index=False, floatfmt=".3f", missingval=""),
         "",
     ]
     atomic_write_bytes(args.out / "target_by_task.md", "\n".join(md).encode())

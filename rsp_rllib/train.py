@@ -128,6 +128,29 @@ def progress_line(
     )
 
 
+def global_state_source(config: Any) -> str | None:
+    """Where the run's global state comes from (critic / mixer input), or None.
+
+    ``"env.state()"`` for a registered task with a state, else what
+    ``RSPMultiAgentEnv`` chose (``"concatenated observations"`` for an env without
+    a working ``state()``; the env is built once to find out).
+    """
+    from rsp_rllib.envs import RSPMultiAgentEnv, list_tasks
+
+    env_config = dict(config.env_config or {})
+    if not env_config.get("with_state"):
+        return None
+    specs = {t.name: t for t in list_tasks()}
+    spec = specs.get(env_config.get("env"))
+    if spec is not None and spec.has_state:
+        return "env.state()"
+    env = RSPMultiAgentEnv(env_config)
+    try:
+        return env.state_source
+    finally:
+        env.raw_env.close()
+
+
 def configure_evaluation(config: Any, eval_every_steps: int) -> Any:
     """Greedy evaluation every ``eval_every_steps`` env steps (``EVAL_EPISODES``).
 
@@ -303,9 +326,11 @@ def run_training(
         else:
             ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False)
     if verbose:
+        source = global_state_source(config)
         print(
             f"{algo} on {env}: {num_env_runners} remote env runner(s), "
-            f"{steps} env steps",
+            f"{steps} env steps"
+            + ("" if source is None else f", global state from {source}"),
             flush=True,
         )
     rows: list[dict[str, Any]] = []

@@ -130,3 +130,42 @@ def test_train_by_import_path(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["env"] == "tests.test_cli:tiny_env"
     assert "iter " not in proc.stdout
+
+
+def test_train_pettingzoo_factory_and_env_without_state_by_import_path(tmp_path):
+    # PettingZoo's own keyword factory, by import path (used to fail with
+    # "par_fn() takes 0 positional arguments but 1 was given").
+    proc = run_cli(
+        "train",
+        "--algo",
+        "mappo",
+        "--env",
+        "mpe2.simple_spread_v3:parallel_env",
+        "--env-config",
+        "N=2",
+        "max_cycles=10",
+        "--steps",
+        "2000",
+        "--out",
+        str(tmp_path / "mpe"),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "global state from env.state()" in proc.stdout.splitlines()[0]
+    # A ParallelEnv without state(): MAPPO's critic and QMIX's mixer get the agents'
+    # concatenated observations, said on the first output line.
+    for algo in ("mappo-rsp", "qmix"):
+        proc = run_cli(
+            "train",
+            "--algo",
+            algo,
+            "--env",
+            "tests.envs.test_wrappers:make_no_state",
+            "--steps",
+            "1500",
+            "--out",
+            str(tmp_path / algo),
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        first = proc.stdout.splitlines()[0]
+        assert "global state from concatenated observations" in first, first
+        assert json.loads((tmp_path / algo / "summary.json").read_text())["env_steps"]

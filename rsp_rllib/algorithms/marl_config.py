@@ -69,7 +69,9 @@ class MARLConfigMixin:
         return {
             "env": self.task_name,
             "env_config": self._task_env_config,
-            "with_state": self._needs_state(),
+            # "auto": env.state(), or the agents' concatenated observations for an
+            # env without one (RSPMultiAgentEnv).
+            "with_state": "auto" if self._needs_state() else False,
             "nonfinite": getattr(self, "_task_nonfinite", "raise"),
         }
 

@@ -234,9 +234,63 @@ def _import_factory(path: str) -> EnvFactory:
     if not callable(obj):
         raise TypeError(
             f"{path!r} resolves to {obj!r}, which is not callable; expected a "
-            "factory taking the env_config dict."
+            "ParallelEnv class or a factory (keyword arguments, PettingZoo's "
+            "convention, or RLlib's env_config dict)."
         )
-    return obj
+    return _function_factory(path, obj)
+
+
+#: Parameter names that mark an RLlib-style factory ``f(env_config)``.
+_CONFIG_PARAM_NAMES = ("env_config", "config")
+
+
+def _function_factory(path: str, fn: Callable[..., Any]) -> EnvFactory:
+    """A factory of ``env_config`` for a function found by import path.
+
+    Two conventions are accepted, told apart by the signature:
+
+    * RLlib's ``f(env_config)``: one positional parameter named ``env_config`` or
+      ``config``, or exactly one required positional parameter; called with the
+      dict.
+    * PettingZoo's keyword factories (``mpe2.simple_spread_v3.parallel_env(N=3,
+      ...)``, often ``f(**kwargs)``): everything else; called as ``f(**env_config)``,
+      unknown keys named when the signature lists its parameters.
+    """
+    try:
+        params = list(inspect.signature(fn).parameters.values())
+    except (TypeError, ValueError):  # No signature (a builtin): RLlib's style.
+        return fn
+    positional = [
+        p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+    ]
+    required = [p for p in positional if p.default is p.empty]
+    named = len(positional) >= 1 and positional[0].name in _CONFIG_PARAM_NAMES
+    if named or (len(positional) == 1 and len(required) == 1):
+        return fn
+    if required:
+        raise TypeError(
+            f"{path!r} needs positional argument(s) {[p.name for p in required]}; "
+            "an env factory takes keyword arguments (from env_config) or one "
+            "env_config dict."
+        )
+    takes_any = any(p.kind is p.VAR_KEYWORD for p in params)
+    accepted = sorted(
+        p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
+    )
+
+    def make(env_config: dict[str, Any]) -> ParallelEnv:
+        if not takes_any:
+            unknown = sorted(set(env_config) - set(accepted), key=str)
+            if unknown:
+                raise ValueError(
+                    f"Unknown env_config key(s) {unknown} for {path!r}; accepted "
+                    f"keys: {accepted}."
+                )
+        return fn(**env_config)
+
+    make.__name__ = make.__qualname__ = getattr(fn, "__name__", "factory")
+    make.__doc__ = f"Calls ``{path}(**env_config)``."
+    return make
 
 
 def resolve_env(name_or_path: str) -> tuple[str, EnvFactory]:
@@ -244,9 +298,10 @@ def resolve_env(name_or_path: str) -> tuple[str, EnvFactory]:
 
     Args:
         name_or_path: A registered ``"family/task"`` name, or
-            ``"package.module:factory"`` where ``factory`` takes the env_config
-            dict (or is a ParallelEnv subclass, constructed with
-            ``**env_config``).
+            ``"package.module:factory"`` where ``factory`` is a ParallelEnv
+            subclass or a function taking keyword arguments (both called with
+            ``**env_config``) or RLlib's single env_config dict (see
+            ``_function_factory``).
 
     Returns:
         ``(task_name, factory)``: the registered name or the import path as given,

@@ -70,7 +70,10 @@ class RSPMultiAgentEnv(MultiAgentEnv):
         or an import path ``"package.module:factory"``.
         ``"env_config"`` (default ``{}``): dict passed to the factory.
         ``"with_state"`` (default ``True``): add ``STATE_KEY`` (``env.state()``) to
-        every agent's observation.
+        every agent's observation; ``"auto"``: ``env.state()`` where the env has a
+        working one, else the concatenation of all agents' raw observations
+        (possible-agent order, zeros for an agent without an observation at that
+        step); ``False``: no state.
         ``"nonfinite"`` (default ``"raise"``): ``"raise"`` a ValueError on NaN / inf
         in an observation, state or reward (naming agent and step), or ``"clip"``
         them (NaN -> 0, beyond +-``clip_value`` -> +-``clip_value``).
@@ -128,7 +131,17 @@ class RSPMultiAgentEnv(MultiAgentEnv):
             raise TypeError(
                 f"RSPMultiAgentEnv 'env_config' must be a dict, got {env_config!r}."
             )
-        self.with_state: bool = bool(config.get("with_state", True))
+        with_state = config.get("with_state", True)
+        if with_state not in (True, False, "auto"):
+            raise ValueError(
+                f"RSPMultiAgentEnv 'with_state' must be True, False or 'auto', got "
+                f"{with_state!r}."
+            )
+        self.with_state: bool = bool(with_state)
+        self._auto_state = with_state == "auto"
+        #: Where STATE_KEY comes from: "env.state()", "concatenated observations"
+        #: or None (no state).
+        self.state_source: str | None = None
         self.nonfinite: str = config.get("nonfinite", "raise")
         if self.nonfinite not in NONFINITE_MODES:
             raise ValueError(
@@ -181,6 +194,9 @@ class RSPMultiAgentEnv(MultiAgentEnv):
         self.n_actions: int = max(self.n_actions_per_agent.values())
         self._any_masked = any(self._masked.values())
 
+        self._obs_dims = {
+            a: int(np.prod(raw_obs_spaces[a].shape)) for a in self.possible_agents
+        }
         state_space = self._state_space() if self.with_state else None
         self._state_dtype = None if state_space is None else state_space.dtype
         self.observation_spaces = {}
@@ -244,7 +260,8 @@ class RSPMultiAgentEnv(MultiAgentEnv):
             f"Env {self.task_name!r} ({type(self.raw_env).__qualname__}) has no "
             f"working state() ({type(err).__name__}: {err}). The algorithm needs a "
             "global state via env.state() (e.g. MAPPO's centralized critic or the "
-            "QMIX mixer); pass with_state=False to run without one."
+            "QMIX mixer); pass with_state='auto' to use the agents' concatenated "
+            "observations instead, or with_state=False to run without one."
         )
 
     def _state_space(self) -> gymnasium.spaces.Box:
@@ -254,6 +271,19 @@ class RSPMultiAgentEnv(MultiAgentEnv):
             ValueError: If the env has no working ``state()`` or its state space is
                 not a Box.
         """
+        try:
+            space = self._env_state_space()
+        except ValueError:
+            if not self._auto_state:
+                raise
+            self.state_source = "concatenated observations"
+            size = sum(self._obs_dims.values())
+            return gymnasium.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        self.state_source = "env.state()"
+        return space
+
+    def _env_state_space(self) -> gymnasium.spaces.Box:
+        """The Box of the env's own ``state()``; ValueError without a working one."""
         space = getattr(self.raw_env, "state_space", None)
         if space is None:
             self.raw_env.reset()
@@ -273,14 +303,26 @@ class RSPMultiAgentEnv(MultiAgentEnv):
 
     # -- per-step helpers ------------------------------------------------------------
 
-    def _get_state(self) -> np.ndarray | None:
-        """Returns ``env.state()`` in the state space's dtype, or None without state.
+    def _get_state(self, raw_obs: dict[str, Any]) -> np.ndarray | None:
+        """Returns the global state in the state space's dtype (None without one):
+        ``env.state()``, or the agents' concatenated observations (``"auto"``).
 
         Raises:
             ValueError: If ``state()`` is not implemented.
         """
         if self._state_dtype is None:
             return None
+        if self.state_source == "concatenated observations":
+            parts = []
+            for a in self.possible_agents:
+                o = raw_obs.get(a)
+                if o is None:
+                    parts.append(np.zeros(self._obs_dims[a], np.float32))
+                    continue
+                if self._masked[a]:
+                    o = o[PZ_OBSERVATION_KEY]
+                parts.append(np.asarray(o, np.float32).reshape(-1))
+            return np.concatenate(parts)
         try:
             return np.asarray(self.raw_env.state(), dtype=self._state_dtype)
         except (AttributeError, NotImplementedError) as err:
@@ -365,7 +407,7 @@ class RSPMultiAgentEnv(MultiAgentEnv):
             ``{agent: {ACTION_MASK_KEY: float32 [K], OBS_KEY: [L],
             STATE_KEY: [S]}}``.
         """
-        state = self._get_state()
+        state = self._get_state(raw_obs)
         finished = self._finished
         if not self._any_masked:
             ones = self._ones
