@@ -79,6 +79,9 @@ Q_TOT = "q_tot"
 # ---------------------------------------------------------------------------
 #: Key of the RSP options dict inside ``config.learner_config_dict``.
 RSP_LEARNER_CONFIG_KEY = "rsp"
+#: ``learner_config_dict`` key: separate Adam optimizers for actor and critic
+#: (MAPPO's way; default True; ``enable_rsp`` sets False unless asked).
+SEPARATE_OPTIMIZERS_KEY = "rsp_separate_optimizers"
 
 # ---------------------------------------------------------------------------
 # Metric keys. Env-runner metrics land under ``result["env_runners"][key]``;

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from pettingzoo import ParallelEnv
 from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 from ray.tune.registry import register_env
 
@@ -111,3 +112,70 @@ def test_enable_rsp_bad_inputs():
         rsp_rllib.enable_rsp(user_config(), agent_ids=["left", "right", "middle"])
     with pytest.raises(TypeError, match="needs a PPOConfig"):
         rsp_rllib.enable_rsp(object())
+
+
+class UserCallback(RLlibCallback):
+    """A user's own callback, which enable_rsp must keep."""
+
+    def on_episode_end(self, *, metrics_logger=None, **kwargs):
+        metrics_logger.log_value("user/episodes", 1, reduce="sum")
+
+
+def test_enable_rsp_changes_only_rsp_and_adds_rsa(ray_start):
+    base = user_config().callbacks(UserCallback)
+    config = rsp_rllib.enable_rsp(base)
+    algo = config.build_algo()
+    try:
+        module = algo.get_module("p")
+        # The shared network sees what the user's default module saw: no agent ID.
+        assert module.cfg["agent_id_onehot"] is False
+        learner = algo.learner_group._learner
+        assert len(learner.get_optimizers_for_module("p")) == 1  # PPO's one Adam.
+        result = algo.train()
+    finally:
+        algo.stop()
+    runners = result["env_runners"]
+    assert C.RSA_EPISODE_MEAN in runners and C.OBS_SIM_MEAN in runners
+    assert runners["user/episodes"] > 0  # The user's callback still runs.
+    assert C.GATE_TARGET_CORR in result["learners"]["p"]
+    opted = rsp_rllib.enable_rsp(base, shared_agent_id=True, separate_optimizers=True)
+    algo = opted.build_algo()
+    try:
+        assert algo.get_module("p").cfg["agent_id_onehot"] is True
+        learner = algo.learner_group._learner
+        assert len(learner.get_optimizers_for_module("p")) == 2
+    finally:
+        algo.stop()
+
+
+def test_tune_grid_over_beta_on_a_users_config(ray_start, tmp_path):
+    from ray import tune
+    from ray.rllib.algorithms.ppo import PPO
+
+    config = rsp_rllib.enable_rsp(user_config(), beta=tune.grid_search([0.0, 0.5]))
+    results = tune.Tuner(
+        PPO,
+        param_space=config,
+        run_config=tune.RunConfig(
+            storage_path=str(tmp_path), stop={"training_iteration": 1}, verbose=0
+        ),
+    ).fit()
+    assert not results.errors
+    betas = sorted(
+        r.config["learner_config_dict"][C.RSP_LEARNER_CONFIG_KEY]["beta"]
+        for r in results
+    )
+    assert betas == [0.0, 0.5]
+    for r in results:
+        assert f"learners/p/{C.PREF_LOSS}" in r.metrics_dataframe.columns
+
+
+def test_search_space_values_are_checked_before_tune_runs():
+    from ray import tune
+
+    with pytest.raises(ValueError, match="RSP beta must be >= 0, got -1"):
+        rsp_rllib.enable_rsp(user_config(), beta=tune.grid_search([0.1, -1]))
+    with pytest.raises(ValueError, match=r"gamma .*> 0, got 0"):
+        rsp_rllib.enable_rsp(user_config(), gamma=tune.uniform(0, 1))
+    with pytest.raises(ValueError, match=r"\['gate'\] cannot be Tune search spaces"):
+        rsp_rllib.enable_rsp(user_config(), gate=tune.choice(["learned", "none"]))

@@ -39,6 +39,59 @@ def check_gamma(gamma: Any) -> float:
     return float(gamma)
 
 
+#: Options that may be Tune search spaces (they act in the learner only, which
+#: reads them per trial; the module's structure options cannot vary by trial).
+SEARCHABLE = ("beta", "tau", "gamma")
+
+
+def is_search_space(value: Any) -> bool:
+    """Whether ``value`` is a Tune search space (``tune.grid_search([...])``,
+    ``tune.uniform(...)``, ``tune.choice(...)``, ...)."""
+    if isinstance(value, dict):
+        return set(value) == {"grid_search"}
+    return type(value).__module__.startswith("ray.tune.search")
+
+
+def _search_candidates(value: Any) -> list[Any]:
+    """The values of a search space that can be checked before any trial runs."""
+    if isinstance(value, dict):
+        return list(value["grid_search"])
+    out = [getattr(value, "categories", None)]
+    out = list(out[0]) if out[0] is not None else []
+    for bound in ("lower", "upper"):
+        b = getattr(value, bound, None)
+        if b is not None and not (bound == "lower" and b == float("-inf")):
+            out.append(b)
+    return out
+
+
+def split_search_spaces(
+    base: RSPOptions, options: dict[str, Any]
+) -> tuple[RSPOptions, dict[str, Any]]:
+    """``(options without search spaces, {name: search space})``.
+
+    Every value a search space can be checked for now (grid values, categories,
+    bounds) is validated like a plain option, so a bad one fails before Tune starts;
+    the value each trial draws is validated again when its learner reads it.
+
+    Raises:
+        ValueError: A search space on an option other than :data:`SEARCHABLE`, or an
+            invalid candidate value (the message names it).
+    """
+    spaces = {k: v for k, v in options.items() if is_search_space(v)}
+    bad = sorted(set(spaces) - set(SEARCHABLE))
+    if bad:
+        raise ValueError(
+            f"RSP options {bad} cannot be Tune search spaces (they shape the module); "
+            f"only {list(SEARCHABLE)} can"
+        )
+    plain = base.replace(**{k: v for k, v in options.items() if k not in spaces})
+    for name, space in spaces.items():
+        for value in _search_candidates(space):
+            plain.replace(**{name: value})
+    return plain, spaces
+
+
 @dataclasses.dataclass(frozen=True)
 class RSPOptions:
     """Options of the revised shared policy.

@@ -53,13 +53,9 @@ class LearnerFactory:
             AgentIndexConnector(agent_ids=self.agent_ids, as_learner_connector=True)
         ]
         if self.rsp is not None and self.rsp.gate == "learned":
-            pieces.append(
-                PreferenceTargetConnector(
-                    tau=self.rsp.tau,
-                    gamma=self.rsp.gamma,
-                    tau_window=self.rsp.tau_window,
-                )
-            )
+            # Built with the default target; RSPPPOTorchLearner.build() gives it
+            # the core of the learner's (per-trial resolved) RSP options.
+            pieces.append(PreferenceTargetConnector())
         if self.user is not None:
             pieces += _as_list(self.user(input_observation_space, input_action_space))
         return pieces

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from typing import Any
 
 import torch
@@ -70,6 +71,26 @@ _TRUNKS = ("mlp", "gru")
 #: Keys of the recurrent state (``Columns.STATE_IN`` / ``STATE_OUT``).
 H_SHARED, H_INDIVIDUAL = "h_shared", "h_individual"
 _CRITIC_INPUTS = ("obs", "state")
+
+
+_WARNED_GATE_WITHOUT_LOSS: set[str] = set()
+
+
+def _warn_gate_without_loss(module: str) -> None:
+    """Warns (once per module class and process) that a learned gate is being
+    trained without RSP's preference loss."""
+    if module in _WARNED_GATE_WITHOUT_LOSS:
+        return
+    _WARNED_GATE_WITHOUT_LOSS.add(module)
+    warnings.warn(
+        f"{module}: the train batch has no {C.PREF_TARGET!r} column, so the RSP gate "
+        "is trained WITHOUT its preference loss (L_pre): the learner pipeline lacks "
+        "rsp_rllib.connectors.PreferenceTargetConnector or the learner is not "
+        "RSPPPOTorchLearner. Build the config with rsp_rllib.enable_rsp(config, ...) "
+        "(module, connectors and learner together), or use MAPPOConfig().rsp(...).",
+        RuntimeWarning,
+        stacklevel=3,
+    )
 
 
 class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
@@ -221,6 +242,8 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
     @override(RLModule)
     def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         logits, extra = self._logits(batch)
+        if C.GATE in extra and C.PREF_TARGET not in batch:
+            _warn_gate_without_loss(type(self).__name__)
         return {Columns.ACTION_DIST_INPUTS: logits, **extra}
 
     def value_norm_stats(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -264,3 +264,20 @@ def test_value_norm_statistics_and_denormalized_values():
     torch.testing.assert_close(m.compute_values(b), raw * std + mean)
     # The statistics are module state: they travel with weights and checkpoints.
     assert {"vn_mean", "vn_mean_sq", "vn_debias"} <= set(m.state_dict())
+
+
+def test_gate_trained_without_its_loss_warns_loudly(monkeypatch):
+    import warnings
+
+    from rsp_rllib.rl_modules import actor_critic
+
+    monkeypatch.setattr(actor_critic, "_WARNED_GATE_WITHOUT_LOSS", set())
+    m = make(RSPPolicyModule)
+    with pytest.warns(RuntimeWarning, match="WITHOUT its preference loss"):
+        m.forward_train(batch())  # RLlib's plain PPO learner: no target column.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m.forward_train(batch())  # Once per process.
+        actor_critic._WARNED_GATE_WITHOUT_LOSS.clear()
+        m.forward_train({**batch(), C.PREF_TARGET: torch.ones(12)})  # With the loss.
+        make(RSPPolicyModule, gate="none").forward_train(batch())  # No gate.

@@ -20,6 +20,7 @@ from rsp_rllib.algorithms.divergence import (
 )
 from rsp_rllib.algorithms.rsp_core import preference_loss
 from rsp_rllib.algorithms.rsp_options import RSPOptions
+from rsp_rllib.connectors.preference_target import PreferenceTargetConnector
 
 #: Key of the learner connector pipeline's state inside ``Learner.get_state()``.
 #: RLlib 2.60's Learner does not checkpoint its learner connector; the
@@ -47,11 +48,28 @@ class RSPPPOTorchLearner(PPOTorchLearner):
     the ``PreferenceTargetConnector``'s tau history survives save / restore (RLlib
     2.60's ``Learner`` does not save connector state).
 
-    For this package's actor-critic modules it also does what MAPPO does: the actor
-    and the critic get separate Adam optimizers (so gradient clipping applies to
-    each apart, and a large value loss cannot shrink the policy's step), and with
-    ``value_norm`` the running value-target statistics are updated per minibatch.
+    For this package's actor-critic modules it also does what MAPPO does (unless
+    ``learner_config_dict["rsp_separate_optimizers"]`` is False, as ``enable_rsp``
+    sets by default): the actor and the critic get separate Adam optimizers (so
+    gradient clipping applies to each apart, and a large value loss cannot shrink
+    the policy's step), and with ``value_norm`` the running value-target statistics
+    are updated per minibatch.
     """
+
+    @override(PPOTorchLearner)
+    def build(self) -> None:
+        super().build()
+        # The learner owns RSP's preference target (one core, rsp_core): its
+        # learner-connector piece computes the target with it.
+        core = rsp_core.preference_target_from_config(self.config)
+        pieces = [
+            c
+            for c in getattr(self._learner_connector, "connectors", [])
+            if isinstance(c, PreferenceTargetConnector)
+        ]
+        if core is not None and pieces:
+            for piece in pieces:
+                piece.core = core
 
     @override(PPOTorchLearner)
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
@@ -81,7 +99,10 @@ class RSPPPOTorchLearner(PPOTorchLearner):
     def configure_optimizers_for_module(self, module_id: ModuleID, config=None):
         module = self._module[module_id]
         critic = getattr(module, "critic", None)
-        if critic is None:
+        separate = (self.config.learner_config_dict or {}).get(
+            C.SEPARATE_OPTIMIZERS_KEY, True
+        )
+        if critic is None or not separate:
             return super().configure_optimizers_for_module(module_id, config)
         critic_ids = {id(p) for p in critic.parameters()}
         actor = [p for p in self.get_parameters(module) if id(p) not in critic_ids]
