@@ -239,6 +239,7 @@ def build_config(
     if num_env_runners is None:
         num_env_runners = default_num_env_runners(config)
     config.env_runners(num_env_runners=num_env_runners)
+    config.tune_process = True  # The harness owns its process.
     if num_envs_per_env_runner is not None:
         config.env_runners(num_envs_per_env_runner=num_envs_per_env_runner)
     if eval_every_steps is not None:

@@ -49,3 +49,30 @@ def tune_malloc() -> bool:
         return False
     _done = ok
     return ok
+
+
+def tune_process(setting: bool | None) -> bool:
+    """Applies this package's process settings if ``setting`` asks for them.
+
+    The settings: one torch intra-op thread (small MARL networks; extra threads
+    only add overhead) and :func:`tune_malloc`. ``setting=None`` (the configs'
+    default, ``tune_process``) applies them only inside a Ray actor (a Tune trial,
+    an env runner or learner process), never in a user's own driver process; True
+    or False decides explicitly (``rsp-rllib`` commands pass True).
+
+    Returns:
+        Whether they were applied.
+    """
+    if setting is None:
+        import ray
+
+        setting = ray.is_initialized() and (
+            ray.get_runtime_context().get_actor_id() is not None
+        )
+    if not setting:
+        return False
+    import torch
+
+    torch.set_num_threads(1)
+    tune_malloc()
+    return True

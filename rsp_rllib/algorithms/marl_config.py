@@ -29,6 +29,10 @@ class MARLConfigMixin:
         self.task_name: str | None = None
         self._task_env_config: dict[str, Any] = {}
         self._task_nonfinite: str = "raise"
+        #: Process settings of the algorithm's own process (one torch thread, malloc
+        #: thresholds): None = only inside a Ray actor, True / False = always /
+        #: never (``rsp_rllib.algorithms.allocator.tune_process``).
+        self.tune_process: bool | None = None
         self.multi_agent(policies={C.SHARED_MODULE_ID}, policy_mapping_fn=map_to_shared)
 
     #: Whether the env wrapper must provide the global state (centralized critic,

@@ -166,3 +166,19 @@ def test_actor_and_critic_have_separate_optimizers(ray_start):
         assert module.vn_debias.item() > 0  # Value normalisation was updated.
     finally:
         algo.stop()
+
+
+def test_building_an_algorithm_leaves_the_users_process_alone(ray_start):
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        config = MAPPOConfig().task("builtin/same_action").rsp()
+        algo = config.build_algo()
+        algo.stop()
+        assert torch.get_num_threads() == 2  # No process-wide change by default.
+        config.tune_process = True  # The CLI's choice: explicit.
+        algo = config.build_algo()
+        algo.stop()
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

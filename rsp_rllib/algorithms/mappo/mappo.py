@@ -11,13 +11,12 @@ from __future__ import annotations
 
 from typing import Any
 
-import torch
 from ray.rllib.algorithms.algorithm_config import NotProvided
 from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.utils.annotations import override
 
-from rsp_rllib.algorithms.allocator import tune_malloc
+from rsp_rllib.algorithms.allocator import tune_process
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
 from rsp_rllib.algorithms.wiring import LearnerFactory
 from rsp_rllib.callbacks import RSPMetricsCallback
@@ -217,7 +216,6 @@ class MAPPO(PPO):
 
     @override(PPO)
     def setup(self, config: Any) -> None:
-        # Small MARL networks: extra intra-op threads only add overhead (measured).
-        torch.set_num_threads(1)
-        tune_malloc()
+        # One torch thread and the malloc thresholds, in a process of ours only.
+        tune_process(config.tune_process)
         super().setup(config)

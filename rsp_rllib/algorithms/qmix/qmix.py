@@ -47,7 +47,7 @@ from ray.rllib.utils.metrics import (
 )
 
 from rsp_rllib import constants as C
-from rsp_rllib.algorithms.allocator import tune_malloc
+from rsp_rllib.algorithms.allocator import tune_malloc, tune_process
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
 from rsp_rllib.algorithms.qmix.env_runner import QMIXEnvRunner
 from rsp_rllib.algorithms.qmix.qmix_learner import build_train_batch
@@ -444,9 +444,9 @@ class QMIX(Algorithm):
     @override(Algorithm)
     def setup(self, config: Any) -> None:
         # Sampling: small per-step batches, where extra intra-op threads only add
-        # overhead (measured); the updates get learner_threads (torch_threads).
-        torch.set_num_threads(1)
-        tune_malloc()
+        # overhead (measured); the updates get learner_threads (torch_threads). In
+        # a process of ours only (tune_process).
+        tune_process(config.tune_process)
         super().setup(config)
         config = self.config
         overlapping = config.num_env_runners if config.sample_ahead else 0
