@@ -9,6 +9,8 @@ import math
 import sys
 from typing import Any
 
+from rsp_rllib.run_folder import RunFolderError
+
 
 def parse_env_config(pairs: list[str]) -> dict[str, Any]:
     """``["n_agents=4", "noise=0.1"]`` -> ``{"n_agents": 4, "noise": 0.1}``.
@@ -140,6 +142,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="continue from OUT/checkpoint (same algo, task and settings)",
     )
+    t.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the results and checkpoints of an earlier run in OUT (a "
+        "folder that holds them needs --resume or --overwrite)",
+    )
     t.add_argument("--quiet", action="store_true", help="no per-iteration lines")
 
     from rsp_rllib.sweeps.cli import add_sweep_arguments
@@ -182,16 +190,20 @@ def _check_checkpoint_args(args: argparse.Namespace) -> None:
             "--checkpoint-every / --resume need --out (the checkpoint lives in "
             "OUT/checkpoint)"
         )
-    if args.resume:
+    if args.out is not None:
         from pathlib import Path
 
-        from rsp_rllib.train import CHECKPOINT_DIR, resumable_checkpoint
+        from rsp_rllib import run_folder
 
-        if resumable_checkpoint(Path(args.out)) is None:
-            raise FileNotFoundError(
-                f"--resume: no checkpoint at {str(Path(args.out) / CHECKPOINT_DIR)!r}; "
-                "run without --resume to start (with --checkpoint-every to write one)"
+        out = Path(args.out)
+        if args.resume and args.overwrite:
+            raise ValueError(
+                "--resume continues a run and --overwrite replaces it: pass one of them"
             )
+        if not args.overwrite:  # Refuses a folder with results (no deletion here).
+            run_folder.check_start(out, resume=args.resume, overwrite=False)
+        if args.resume:
+            run_folder.resume_checkpoint(out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -250,7 +262,12 @@ def main(argv: list[str] | None = None) -> int:
         resolve_env(args.env)
         env_config = parse_env_config(args.env_config)
         _check_checkpoint_args(args)
-    except (ValueError, FileNotFoundError, argparse.ArgumentTypeError) as e:
+    except (
+        ValueError,
+        FileNotFoundError,
+        argparse.ArgumentTypeError,
+        RunFolderError,
+    ) as e:
         print(f"rsp-rllib: error: {e}", file=sys.stderr)
         return 2
 
@@ -277,9 +294,13 @@ def main(argv: list[str] | None = None) -> int:
             verbose=not args.quiet,
             checkpoint_every=args.checkpoint_every,
             resume=args.resume,
+            overwrite=args.overwrite,
         )
     except IncompatibleCheckpointError as e:
         print(f"rsp-rllib: error: --resume: {e}", file=sys.stderr)
+        return 2
+    except RunFolderError as e:
+        print(f"rsp-rllib: error: {e}", file=sys.stderr)
         return 2
     finally:
         if ray.is_initialized():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
+import pickle
 import sys
 import time
 from pathlib import Path
@@ -19,6 +19,7 @@ from ray.rllib.utils.metrics import (
 )
 
 from rsp_rllib import constants as C
+from rsp_rllib import run_folder
 from rsp_rllib.algorithms.registry import get_algorithm
 from rsp_rllib.files import atomic_write_bytes, atomic_write_parquet
 
@@ -263,6 +264,7 @@ def run_training(
     verbose: bool = True,
     checkpoint_every: int | None = None,
     resume: bool = False,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Trains ``algo`` on ``env`` for at least ``steps`` env steps.
 
@@ -282,8 +284,14 @@ def run_training(
     (``rsp_rllib.checkpoints.restore_algorithm``), progress rows after the
     checkpoint's iteration are dropped and trained again, and ``steps`` counts from
     the run's start. QMIX checkpoints hold the replay buffer (tens of MB).
+
+    The folder ``out`` is owned by one run at a time and is never silently reused
+    (``rsp_rllib.run_folder``): a folder holding results needs ``resume`` or
+    ``overwrite``; checkpoints are verified before they replace the last good one
+    (kept as ``checkpoint.prev``), and a resume falls back to it when the newest
+    is damaged. Busy folders, damaged checkpoints and failed writes (a full disk)
+    raise ``run_folder.RunFolderError``.
     """
-    import ray
 
     variant = get_algorithm(algo)
     if steps < 1:
@@ -299,7 +307,6 @@ def run_training(
         eval_every_steps=eval_every_steps,
         trunk=trunk,
     )
-    num_env_runners = config.num_env_runners
     out_dir = Path(out) if out is not None else None
     if checkpoint_every is not None and not (
         isinstance(checkpoint_every, int) and checkpoint_every >= 1
@@ -311,13 +318,47 @@ def run_training(
         raise ValueError(
             "checkpoint_every / resume need out: the checkpoint lives in OUT/checkpoint"
         )
-    ckpt_dir = None if out_dir is None else out_dir / CHECKPOINT_DIR
+    job = {
+        "algo": algo,
+        "variant": variant,
+        "env": env,
+        "env_config": env_config,
+        "seed": seed,
+        "steps": steps,
+        "eval_every_steps": eval_every_steps,
+        "verbose": verbose,
+        "checkpoint_every": checkpoint_every,
+        "resume": resume,
+    }
+    if out_dir is None:
+        return _run(config, out_dir=None, **job)
+    with run_folder.run_lock(out_dir):
+        run_folder.check_start(out_dir, resume=resume, overwrite=overwrite)
+        return _run(config, out_dir=out_dir, **job)
+
+
+def _run(
+    config: Any,
+    *,
+    algo: str,
+    variant: Any,
+    env: str,
+    env_config: dict[str, Any] | None,
+    seed: int,
+    steps: int,
+    out_dir: Path | None,
+    eval_every_steps: int | None,
+    verbose: bool,
+    checkpoint_every: int | None,
+    resume: bool,
+) -> dict[str, Any]:
+    """The body of :func:`run_training`, inside the run folder's lock."""
+    import ray
+
+    num_env_runners = config.num_env_runners
+    ckpt_dir, fallback = None, None
     if resume:
-        if resumable_checkpoint(out_dir) is None:
-            raise FileNotFoundError(
-                f"resume: no checkpoint at {str(ckpt_dir)!r}; run without resume to "
-                "start, with checkpoint_every to write one"
-            )
+        ckpt_dir, fallback = run_folder.resume_checkpoint(out_dir)
     options = config.rsp_options
     eff_beta = None if options is None else options.beta
 
@@ -340,12 +381,19 @@ def run_training(
     if resume:
         from rsp_rllib.checkpoints import restore_algorithm
 
-        algorithm = restore_algorithm(ckpt_dir, config)
+        if fallback is not None:
+            print(f"resume: {fallback}", flush=True)
+        try:
+            algorithm = restore_algorithm(ckpt_dir, config)
+        except (EOFError, pickle.UnpicklingError, OSError) as err:
+            raise run_folder.RunFolderError(
+                f"resume: checkpoint {str(ckpt_dir)!r} could not be restored "
+                f"({type(err).__name__}: {err})"
+            ) from err
         i = int(algorithm.iteration)
         rows = _rows_before(out_dir / "progress.parquet", i)
         train_time = float(rows[-1]["time_s"]) if rows else 0.0
-        if verbose:
-            print(f"resumed from {ckpt_dir} at iteration {i}", flush=True)
+        print(f"resumed from {ckpt_dir} at iteration {i}", flush=True)
     else:
         algorithm = config.build_algo()
     try:
@@ -370,22 +418,16 @@ def run_training(
                 eta = max(steps - done, 0) / sps if sps > 0 else float("nan")
                 print(progress_line(i, row, steps, sps, eta), flush=True)
             if out_dir is not None:
-                atomic_write_parquet(
-                    _frame(rows, algo, variant, env, seed, eff_beta),
-                    out_dir / "progress.parquet",
-                )
+                _write_progress(rows, algo, variant, env, seed, eff_beta, out_dir)
             i += 1
             if checkpoint_every and (done >= steps or i % checkpoint_every == 0):
-                save_checkpoint(algorithm, ckpt_dir)
+                run_folder.save_checkpoint(algorithm, out_dir)
             if done >= steps:
                 break
         if eval_every_steps is not None and rows[-1]["eval_num_episodes"] is None:
             rows[-1].update(eval_metrics({"evaluation": algorithm.evaluate()}))
             if out_dir is not None:
-                atomic_write_parquet(
-                    _frame(rows, algo, variant, env, seed, eff_beta),
-                    out_dir / "progress.parquet",
-                )
+                _write_progress(rows, algo, variant, env, seed, eff_beta, out_dir)
     finally:
         algorithm.stop()
 
@@ -415,43 +457,22 @@ def run_training(
         "rsp_gate_mean": last.get("rsp_gate_mean"),
     }
     if out_dir is not None:
-        atomic_write_bytes(
-            out_dir / "summary.json", json.dumps(summary, indent=2).encode()
-        )
+        with run_folder.guard_write(out_dir / "summary.json"):
+            atomic_write_bytes(
+                out_dir / "summary.json", json.dumps(summary, indent=2).encode()
+            )
     return summary
 
 
 #: Sub-folder of ``out`` that holds the run's checkpoint.
-CHECKPOINT_DIR = "checkpoint"
+CHECKPOINT_DIR = run_folder.CHECKPOINT_DIR
 _RUN_COLUMNS = ("algo", "variant", "env", "seed", "beta")
 
 
-def save_checkpoint(algorithm: Any, path: Path) -> None:
-    """Saves ``algorithm`` to ``path`` without ever leaving a partial checkpoint
-    there: written to ``path.tmp``, then swapped in (the previous one is ``path.old``
-    for the instant between the two renames; ``resumable_checkpoint`` finishes a
-    swap that a kill interrupted)."""
-    tmp = path.with_name(path.name + ".tmp")
-    old = path.with_name(path.name + ".old")
-    for stale in (tmp, old):
-        if stale.exists():
-            shutil.rmtree(stale)
-    algorithm.save_to_path(str(tmp))
-    if path.exists():
-        path.rename(old)
-    tmp.rename(path)
-    if old.exists():
-        shutil.rmtree(old)
-
-
-def resumable_checkpoint(out_dir: Path) -> Path | None:
-    """``out_dir/checkpoint`` if there is one to resume from, else None; first
-    finishes a checkpoint swap that a kill interrupted (see ``save_checkpoint``)."""
-    path = out_dir / CHECKPOINT_DIR
-    old = path.with_name(path.name + ".old")
-    if not path.exists() and old.is_dir():
-        old.rename(path)
-    return path if path.is_dir() else None
+def _write_progress(rows, algo, variant, env, seed, beta, out_dir: Path) -> None:
+    path = out_dir / "progress.parquet"
+    with run_folder.guard_write(path):
+        atomic_write_parquet(_frame(rows, algo, variant, env, seed, beta), path)
 
 
 def _rows_before(progress: Path, iteration: int) -> list[dict[str, Any]]:

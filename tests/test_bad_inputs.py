@@ -130,12 +130,6 @@ CASES = [
         "n_agents",
     ),
     (
-        "missing global state",
-        lambda: MAPPOConfig().task(f"{__name__}:no_state_env").validate(),
-        ValueError,
-        "needs a global state",
-    ),
-    (
         "unknown trunk",
         lambda: MAPPOConfig().network(trunk="lstm"),
         ValueError,
@@ -221,16 +215,6 @@ CASES = [
         ),
         ValueError,
         r"n_agents=4\) do not match the env's possible_agents",
-    ),
-    (
-        "qmix mixer without global state",
-        lambda: (
-            _qmix()
-            .task("tests.algorithms.qmix.toy_envs:masked_env", {"with_state": False})
-            .validate()
-        ),
-        ValueError,
-        "no working state.*QMIX mixer",
     ),
     (
         "qmix checkpoint_replay not a bool",
@@ -427,3 +411,17 @@ def test_checkpoint_with_a_compatible_config_restores(mappo_rsp_checkpoint):
         assert algo.config.lr == 1e-4
     finally:
         algo.stop()
+
+
+def test_env_without_state_gets_concatenated_observations_not_an_error():
+    # Once an error ("needs a global state"); now MAPPO's critic and QMIX's mixer
+    # read the agents' concatenated observations (the first output line says so).
+    from rsp_rllib.train import global_state_source
+
+    masked = "tests.algorithms.qmix.toy_envs:masked_env"
+    for config in (
+        MAPPOConfig().task(f"{__name__}:no_state_env"),
+        _qmix().task(masked, {"with_state": False}),
+    ):
+        config.validate()
+        assert global_state_source(config) == "concatenated observations"

@@ -7,7 +7,8 @@ import pytest
 
 from rsp_rllib.checkpoints import IncompatibleCheckpointError
 from rsp_rllib.cli import main
-from rsp_rllib.train import CHECKPOINT_DIR, resumable_checkpoint, run_training
+from rsp_rllib.run_folder import RunFolderError, resume_checkpoint
+from rsp_rllib.train import CHECKPOINT_DIR, run_training
 
 TASK = "builtin/same_action"
 
@@ -57,7 +58,7 @@ def test_resume_refuses_an_incompatible_checkpoint(ray_start, tmp_path):
 def test_resume_and_checkpoints_need_an_out_dir(tmp_path):
     with pytest.raises(ValueError, match="need out"):
         _train(None, checkpoint_every=1)
-    with pytest.raises(FileNotFoundError, match="no checkpoint at"):
+    with pytest.raises(RunFolderError, match="resume: no checkpoint in"):
         _train(tmp_path, resume=True)
     with pytest.raises(ValueError, match="checkpoint_every must be None or an int"):
         _train(tmp_path, checkpoint_every=0)
@@ -68,12 +69,13 @@ def test_cli_checks_checkpoint_arguments_before_starting_ray(tmp_path, capsys):
     assert main([*base, "--resume"]) == 2
     assert "--resume need --out" in capsys.readouterr().err
     assert main([*base, "--out", str(tmp_path), "--resume"]) == 2
-    assert "no checkpoint at" in capsys.readouterr().err
+    assert "no checkpoint in" in capsys.readouterr().err
 
 
 def test_an_interrupted_swap_is_finished_on_resume(tmp_path):
     old = tmp_path / (CHECKPOINT_DIR + ".old")
     old.mkdir()
     (old / "marker").write_text("x")
-    assert resumable_checkpoint(tmp_path) == tmp_path / CHECKPOINT_DIR
+    (old / "rllib_checkpoint.json").write_text("{}")
+    assert resume_checkpoint(tmp_path) == (tmp_path / CHECKPOINT_DIR, None)
     assert (tmp_path / CHECKPOINT_DIR / "marker").read_text() == "x"
