@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -218,20 +220,72 @@ def write_sweep_results(plan: SweepPlan, grids: list[Any], results: str) -> str:
     return write_results(collect(grids), results, plan.name)
 
 
-def read_results(path: str) -> pd.DataFrame:
-    """The dataset at ``path`` (all sweeps) or one partition (``.../sweep=X``).
+def _local_parts(path: Path) -> list[tuple[str, Path]] | None:
+    """``(sweep name, parquet file)`` of a local dataset or partition folder (None
+    when ``path`` is neither). A Tune storage folder given instead of its dataset
+    resolves to its ``rsp_results`` dataset."""
+    if path.is_dir() and (path / "rsp_results").is_dir():
+        path = path / "rsp_results"
+    if path.is_dir() and path.name.startswith(f"{PARTITION}="):
+        dirs = [path]
+    elif path.is_dir():
+        dirs = sorted(p for p in path.iterdir() if p.name.startswith(f"{PARTITION}="))
+        if not dirs:
+            return None
+    else:
+        return None
+    return [
+        (d.name.split("=", 1)[1], f) for d in dirs for f in sorted(d.rglob("*.parquet"))
+    ]
 
-    One ``pandas.read_parquet`` call; ``sweep`` comes back as a plain string
-    column.
+
+def read_results(path: str, *, strict: bool = False) -> pd.DataFrame:
+    """The dataset at ``path`` (all sweeps), one partition (``.../sweep=X``), or a
+    Tune storage folder holding the dataset (``STORAGE/rsp_results``).
+
+    Locally every partition file is read on its own: a damaged or foreign Parquet
+    file (unreadable, or without the dataset's columns) is named on stderr and left
+    out, or raises ValueError with ``strict``. A URI is read with one
+    ``pandas.read_parquet`` call. ``sweep`` comes back as a plain string column.
+
+    Raises:
+        ValueError: If ``path`` is none of these, or no file could be read.
     """
-    df = pd.read_parquet(path)
-    if PARTITION not in df.columns:
-        name = str(path).rstrip("/").rsplit("/", 1)[-1]
-        if not name.startswith(f"{PARTITION}="):
+    from rsp_rllib.sweeps.storage import is_uri
+
+    parts = None if is_uri(str(path)) else _local_parts(Path(path))
+    if parts is None:
+        if not is_uri(str(path)):
             raise ValueError(
-                f"{path} is neither a sweep results dataset nor one of its "
-                f"'{PARTITION}=NAME' partitions"
+                f"{path} is neither a sweep results dataset (a folder of "
+                f"'{PARTITION}=NAME' partitions, written by `rsp-rllib sweep "
+                "--results`), one of its partitions, nor a Tune storage folder "
+                "holding one (STORAGE/rsp_results)"
             )
-        df[PARTITION] = name.split("=", 1)[1]
+        df = pd.read_parquet(path)
+        df[PARTITION] = df[PARTITION].astype(str)
+        return df
+    frames, skipped = [], []
+    for name, file in parts:
+        try:
+            df = pd.read_parquet(file)
+            missing = {"run", "task", "seed", "iteration", "env_steps"} - set(
+                df.columns
+            )
+            if missing:
+                raise ValueError(f"not a sweep results file (no {sorted(missing)})")
+        except Exception as err:  # noqa: BLE001 - pyarrow raises several kinds.
+            msg = f"{file}: {type(err).__name__}: {err}"
+            if strict:
+                raise ValueError(f"unreadable results file {msg}") from err
+            skipped.append(msg)
+            continue
+        df[PARTITION] = name
+        frames.append(df)
+    for msg in skipped:
+        print(f"rsp-rllib: skipped damaged results file {msg}", file=sys.stderr)
+    if not frames:
+        raise ValueError(f"no readable results file under {path}")
+    df = pd.concat(frames, ignore_index=True)
     df[PARTITION] = df[PARTITION].astype(str)
     return df

@@ -1,5 +1,7 @@
 """Report from a sweep results dataset: tables (best in bold), figures, report.md."""
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,6 +13,11 @@ from rsp_rllib.report.sweep_report import (
     write_report,
 )
 from rsp_rllib.sweeps.results import COLUMNS, write_results
+
+#: The committed smoke-sweep dataset.
+REPO_RESULTS = (
+    Path(__file__).resolve().parents[2] / "results" / "sweeps" / "rsp_results"
+)
 
 VARIANTS = {"mappo": "shared+id", "mappo-rsp": "rsp", "mappo-noid": "shared"}
 
@@ -141,3 +148,30 @@ def test_report_figure_values_are_the_seed_mean():
     assert list(st.index) == [2, 4]
     np.testing.assert_allclose(st["mean"], [11 / 2, 11])
     np.testing.assert_allclose(st["steps"], [4000, 8000])
+
+
+def test_report_names_a_damaged_or_foreign_file_and_goes_on(tmp_path, capsys):
+    import shutil
+
+    from rsp_rllib.report.sweep_report import main_report
+    from rsp_rllib.sweeps.results import read_results
+
+    storage = tmp_path / "storage"
+    shutil.copytree(REPO_RESULTS, storage / "rsp_results")
+    good = read_results(str(storage / "rsp_results"))
+    bad_dir = storage / "rsp_results" / "sweep=broken"
+    bad_dir.mkdir()
+    data = next((storage / "rsp_results").rglob("data.parquet")).read_bytes()
+    (bad_dir / "data.parquet").write_bytes(data[: len(data) // 3])  # Truncated.
+    pd.DataFrame({"x": [1]}).to_parquet(bad_dir / "foreign.parquet")  # Foreign.
+    # The Tune storage folder itself is accepted (its dataset is rsp_results).
+    assert main_report(str(storage), str(tmp_path / "report")) == 0
+    err = capsys.readouterr().err
+    assert (
+        f"{bad_dir / 'data.parquet'}" in err and f"{bad_dir / 'foreign.parquet'}" in err
+    )
+    assert len(read_results(str(storage))) == len(good)
+    with pytest.raises(ValueError, match="unreadable results file"):
+        read_results(str(storage), strict=True)
+    with pytest.raises(ValueError, match="neither a sweep results dataset"):
+        read_results(str(tmp_path / "report"))
