@@ -155,6 +155,7 @@ def learning(
                     out=run_dir,
                     eval_every_steps=steps,
                     verbose=False,
+                    overwrite=True,  # A benchmark run replaces the last one.
                 )
                 summaries.append(s)
                 progress.append(pd.read_parquet(run_dir / "progress.parquet"))

@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
                         seed=args.seed,
                         out=run_dir,
                         eval_every_steps=args.steps,
+                        overwrite=True,  # `make demo` again replaces the last demo.
                     )
                 )
                 dirs.append(run_dir)
@@ -69,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
             "rsa_mean",
             "eval_rsa_mean",
             "ideal_rsa",
+            "rsp_gate_mean",
+            "rsp_pref_target_mean",
             "env_steps_per_s",
         ]
     ]

@@ -174,6 +174,12 @@ def _class_factory(cls: type[ParallelEnv]) -> EnvFactory:
         names them and lists the accepted ones.
     """
     params = inspect.signature(cls.__init__).parameters.values()
+    return _keyword_factory(cls, params, cls.__qualname__)
+
+
+def _keyword_factory(fn: Callable[..., Any], params: Any, label: str) -> EnvFactory:
+    """``env_config -> fn(**env_config)``; with no ``**kwargs`` in ``params``,
+    unknown keys raise a ValueError naming them and the accepted ones."""
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
     accepted = sorted(
         p.name
@@ -186,12 +192,13 @@ def _class_factory(cls: type[ParallelEnv]) -> EnvFactory:
             unknown = sorted(set(env_config) - set(accepted), key=str)
             if unknown:
                 raise ValueError(
-                    f"Unknown env_config key(s) {unknown} for {cls.__qualname__}; "
+                    f"Unknown env_config key(s) {unknown} for {label}; "
                     f"accepted keys: {accepted}."
                 )
-        return cls(**env_config)
+        return fn(**env_config)
 
-    make.__doc__ = f"Constructs ``{cls.__qualname__}(**env_config)``."
+    make.__name__ = make.__qualname__ = getattr(fn, "__name__", "factory")
+    make.__doc__ = f"Calls ``{label}(**env_config)``."
     return make
 
 
@@ -273,24 +280,7 @@ def _function_factory(path: str, fn: Callable[..., Any]) -> EnvFactory:
             "an env factory takes keyword arguments (from env_config) or one "
             "env_config dict."
         )
-    takes_any = any(p.kind is p.VAR_KEYWORD for p in params)
-    accepted = sorted(
-        p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
-    )
-
-    def make(env_config: dict[str, Any]) -> ParallelEnv:
-        if not takes_any:
-            unknown = sorted(set(env_config) - set(accepted), key=str)
-            if unknown:
-                raise ValueError(
-                    f"Unknown env_config key(s) {unknown} for {path!r}; accepted "
-                    f"keys: {accepted}."
-                )
-        return fn(**env_config)
-
-    make.__name__ = make.__qualname__ = getattr(fn, "__name__", "factory")
-    make.__doc__ = f"Calls ``{path}(**env_config)``."
-    return make
+    return _keyword_factory(fn, params, repr(path))
 
 
 def resolve_env(name_or_path: str) -> tuple[str, EnvFactory]:

@@ -17,24 +17,13 @@ import pytest
 
 from rsp_rllib import run_folder
 from rsp_rllib.run_folder import RunFolderError
+from tests.test_cli import REPO, run_cli
 
-REPO = Path(__file__).resolve().parents[2]
 TASK = "builtin/same_action"
 
 
-def cli(*args, timeout=300) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "rsp_rllib.cli", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-    )
-
-
-def train(out, *extra, steps=3000, seed=0):
-    return cli(
+def train_args(out, *extra, steps=3000, seed=0, checkpoint_every=1) -> list[str]:
+    args = [
         "train",
         "--algo",
         "mappo",
@@ -49,10 +38,14 @@ def train(out, *extra, steps=3000, seed=0):
         "--quiet",
         "--out",
         str(out),
-        "--checkpoint-every",
-        "1",
-        *extra,
-    )
+    ]
+    if checkpoint_every:
+        args += ["--checkpoint-every", str(checkpoint_every)]
+    return [*args, *extra]
+
+
+def train(out, *extra, **kw) -> subprocess.CompletedProcess:
+    return run_cli(*train_args(out, *extra, **kw))
 
 
 def truncate(path: Path) -> None:
@@ -99,20 +92,7 @@ def test_two_runs_into_one_folder(tmp_path):
             sys.executable,
             "-m",
             "rsp_rllib.cli",
-            "train",
-            "--algo",
-            "mappo",
-            "--env",
-            TASK,
-            "--steps",
-            "6000",
-            "--seed",
-            "0",
-            "--eval-every",
-            "0",
-            "--quiet",
-            "--out",
-            str(out),
+            *train_args(out, steps=6000, checkpoint_every=None),
         ],
         cwd=REPO,
         stdout=subprocess.PIPE,

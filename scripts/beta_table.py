@@ -1,0 +1,83 @@
+"""The beta sweep's table: greedy return, train return, gate and target per beta.
+
+Usage: python scripts/beta_table.py RESULTS_DATASET OUT.md
+
+Reads the sweep dataset (``rsp-rllib sweep ... --results RESULTS_DATASET``) with
+``rsp_rllib.sweeps.results.read_results``; per trial its last iteration; mean +- std
+over seeds per (task, algo, beta). Also writes OUT.csv (one row per trial).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from rsp_rllib.files import atomic_write_bytes
+from rsp_rllib.sweeps.results import read_results
+
+METRICS = {
+    "eval_episode_return_mean": "greedy return",
+    "episode_return_mean": "train return",
+    "rsp_gate_mean": "gate g",
+    "rsp_pref_target_mean": "target T",
+    "rsp_gate_target_corr": "corr(g, T)",
+    "eval_rsa_mean": "greedy RSA",
+}
+
+
+def _pm(s: pd.Series) -> str:
+    s = s.dropna()
+    if s.empty:
+        return "-"
+    return f"{s.mean():.2f} +- {s.std(ddof=0):.2f}"
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2:
+        print(__doc__, file=sys.stderr)
+        return 2
+    df = read_results(argv[0])
+    last = df.sort_values("iteration").groupby(["task", "algo", "beta", "seed"]).tail(1)
+    evals = (
+        df.dropna(subset=["eval_episode_return_mean"])
+        .sort_values("iteration")
+        .groupby(["task", "algo", "beta", "seed"])
+        .tail(1)
+        .set_index(["task", "algo", "beta", "seed"])
+    )
+    last = last.set_index(["task", "algo", "beta", "seed"])
+    for col in ("eval_episode_return_mean", "eval_rsa_mean"):
+        last[col] = evals[col]
+    last = last.reset_index()
+    out = Path(argv[1])
+    cols = ["task", "algo", "beta", "seed", "env_steps", *METRICS]
+    atomic_write_bytes(out.with_suffix(".csv"), last[cols].to_csv(index=False).encode())
+    table = (
+        last.groupby(["task", "algo", "beta"])
+        .agg(
+            seeds=("seed", "nunique"),
+            env_steps=("env_steps", "max"),
+            **{name: (col, _pm) for col, name in METRICS.items()},
+        )
+        .reset_index()
+    )
+    md = [
+        "# Beta sweep (built-in tasks)",
+        "",
+        f"Dataset `{argv[0]}`, written by `python scripts/beta_table.py` "
+        "(results/README.md has the sweep command). Per trial its last iteration "
+        "(greedy: its last evaluation, 32 episodes); mean +- std over seeds. "
+        "Ideal greedy return 25 on both tasks.",
+        "",
+        table.to_markdown(index=False),
+        "",
+    ]
+    atomic_write_bytes(out, "\n".join(md).encode())
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
