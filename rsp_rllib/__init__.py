@@ -1,7 +1,7 @@
 """rsp_rllib: RSP (Revising Shared Policy) for cooperative multi-agent RL on RLlib.
 
-Importing this package has no side effects beyond registering the built-in task
-specs. Main entry points:
+Importing this package is cheap and has no side effects: each entry point below
+is imported on first use. Main entry points:
 
 * ``rsp_rllib.MAPPOConfig`` / ``rsp_rllib.MAPPO``: MAPPO with ``.rsp(...)``;
 * ``rsp_rllib.QMIXConfig`` / ``rsp_rllib.QMIX``: QMIX (or VDN with
@@ -12,18 +12,42 @@ specs. Main entry points:
 * ``rsp_rllib.RSPMetricsCallback``: RSA / os / win-rate metrics.
 """
 
-from rsp_rllib.algorithms.mappo import MAPPO, MAPPOConfig, RSPPPOTorchLearner
-from rsp_rllib.algorithms.qmix import QMIX, QMIXConfig, QMixer, VDNMixer
-from rsp_rllib.algorithms.rsp_options import RSPOptions
-from rsp_rllib.callbacks import RSPMetricsCallback
-from rsp_rllib.enable import enable_rsp
-from rsp_rllib.rl_modules import (
-    IndividualPolicyModule,
-    RSPPolicyModule,
-    RSPRecurrentQModule,
-    SharedPolicyModule,
-    SharedRecurrentQModule,
-)
+import importlib
+from typing import Any
+
+#: Public name -> module defining it; imported on first access (PEP 562), so
+#: ``import rsp_rllib`` loads neither torch nor ray.rllib until one is used.
+_EXPORTS = {
+    "MAPPO": "rsp_rllib.algorithms.mappo",
+    "MAPPOConfig": "rsp_rllib.algorithms.mappo",
+    "RSPPPOTorchLearner": "rsp_rllib.algorithms.mappo",
+    "QMIX": "rsp_rllib.algorithms.qmix",
+    "QMIXConfig": "rsp_rllib.algorithms.qmix",
+    "QMixer": "rsp_rllib.algorithms.qmix",
+    "VDNMixer": "rsp_rllib.algorithms.qmix",
+    "RSPOptions": "rsp_rllib.algorithms.rsp_options",
+    "RSPMetricsCallback": "rsp_rllib.callbacks",
+    "enable_rsp": "rsp_rllib.enable",
+    "IndividualPolicyModule": "rsp_rllib.rl_modules",
+    "RSPPolicyModule": "rsp_rllib.rl_modules",
+    "RSPRecurrentQModule": "rsp_rllib.rl_modules",
+    "SharedPolicyModule": "rsp_rllib.rl_modules",
+    "SharedRecurrentQModule": "rsp_rllib.rl_modules",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'rsp_rllib' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])
+
 
 __version__ = "0.1.0"
 

@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rsp-rllib",
         description="RSP (Revising Shared Policy) for cooperative MARL on Ray RLlib",
     )
+    from rsp_rllib import __version__
+
+    p.add_argument("--version", action="version", version=f"rsp-rllib {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train one algorithm on one task")

@@ -7,6 +7,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
 from rsp_rllib.cli import main, parse_env_config
 from rsp_rllib.envs import SameActionEnv
@@ -169,3 +170,22 @@ def test_train_pettingzoo_factory_and_env_without_state_by_import_path(tmp_path)
         first = proc.stdout.splitlines()[0]
         assert "global state from concatenated observations" in first, first
         assert json.loads((tmp_path / algo / "summary.json").read_text())["env_steps"]
+
+
+def test_version_and_a_light_import():
+    proc = run_cli("--version")
+    assert proc.returncode == 0 and proc.stdout.startswith("rsp-rllib 0.")
+    # `import rsp_rllib` and `--help` load neither torch nor ray.rllib (lazy exports).
+    code = (
+        "import sys, rsp_rllib; from rsp_rllib.cli import build_parser; "
+        "build_parser(); print('torch' in sys.modules, 'ray.rllib' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert out.strip() == "False False"
+    import rsp_rllib
+
+    assert rsp_rllib.MAPPOConfig.__name__ == "MAPPOConfig"  # Loaded on first use.
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = rsp_rllib.nope
