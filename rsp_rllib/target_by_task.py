@@ -114,11 +114,14 @@ def random_play(task: str, steps: int, seed: int = 0) -> dict[str, float]:
 def trained(task: str, algo: str, steps: int, seeds: list[int], runs: Path) -> dict:
     """Mean over seeds of the last iteration's RSP learner metrics (trains the
     runs that have no ``summary.json`` yet)."""
+    from rsp_rllib.algorithms.rsp_options import RSPOptions
     from rsp_rllib.train import run_training
 
+    beta = RSPOptions().beta  # The default in force: part of the run's name.
     rows = []
     for seed in seeds:
-        out = runs / f"{task.replace('/', '__')}__{algo}__s{seed}_{steps}"
+        name = f"{task.replace('/', '__')}__{algo}__s{seed}_{steps}_beta{beta:g}"
+        out = runs / name
         if not (out / "summary.json").exists():
             print(f"=== {algo} on {task}, seed {seed}, {steps} env steps", flush=True)
             run_training(algo=algo, env=task, steps=steps, seed=seed, out=out)
@@ -129,6 +132,7 @@ def trained(task: str, algo: str, steps: int, seeds: list[int], runs: Path) -> d
     out["g_mean_std_over_seeds"] = float(df["g_mean"].std(ddof=0))
     out["steps"] = steps
     out["seeds"] = len(seeds)
+    out["beta"] = beta
     return out
 
 

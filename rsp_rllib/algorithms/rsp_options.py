@@ -98,8 +98,12 @@ class RSPOptions:
 
     Attributes:
         beta: Weight of the preference loss L_pre (Eq. 12); 0 disables it (the
-            "no preference loss" ablation). [decision] default 0.01: the paper gives
-            no value; this keeps beta * L_pre (<= n_agents) of the order of PPO's
+            "no preference loss" ablation). [decision, revised 2026-12-16] default
+            0.1: the paper gives no value; in the beta sweep on the built-in tasks
+            (``results/rsp/beta_sweep.md``) 0.1 is the smallest beta at which both
+            MAPPO-RSP's and QMIX-RSP's gates follow the target, at no cost in return
+            (0.01, the earlier default, left QMIX-RSP's gate near 0.5). Earlier
+            rationale: beta * L_pre (<= n_agents) stays of the order of PPO's
             policy loss.
         gate: "learned" (weight network g, Eq. 8) or "none" (the Eq. 7 sum, the
             "no weight network" ablation).
@@ -125,7 +129,7 @@ class RSPOptions:
             ``trunk`` setting.
     """
 
-    beta: float = 0.01
+    beta: float = 0.1
     gate: str = "learned"
     tau: float | str = 0.25
     gamma: float = 0.5

@@ -3,6 +3,7 @@
 import pandas as pd
 from ray.tune.utils.log import set_verbosity
 
+from rsp_rllib.algorithms.rsp_options import RSPOptions
 from rsp_rllib.cli import main
 from rsp_rllib.sweeps.results import read_results
 
@@ -55,7 +56,8 @@ def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):
         )
         assert g["trial_complete"].all() and g["trial_status"].eq("ok").all()
         if run == "mappo-rsp":
-            assert g["beta"].eq(0.01).all() and g["variant"].eq("rsp").all()
+            default_beta = RSPOptions().beta  # The variant's beta in force.
+            assert g["beta"].eq(default_beta).all() and g["variant"].eq("rsp").all()
             assert g["rsp_gate_mean"].between(0, 1).all()
             assert all(len(a) == 3 for a in g["rsp_gate_mean_agents"])
         else:

@@ -14,7 +14,7 @@ Results to expect (2-core CPU, default budget of 30,000 env steps, seed 0):
 from rsp_rllib import MAPPOConfig
 from rsp_rllib.tuned import run_tuned_example
 
-config = MAPPOConfig().task("builtin/distinct_roles").rsp(beta=0.01)
+config = MAPPOConfig().task("builtin/distinct_roles").rsp(beta=0.1)
 
 stop = {"num_env_steps_sampled_lifetime": 30000}
 success = {"env_runners/team/episode_return_mean": 15.0}

@@ -14,7 +14,7 @@ Results to expect (2-core CPU, default budget of 300,000 env steps, seed 0):
 from rsp_rllib import MAPPOConfig
 from rsp_rllib.tuned import run_tuned_example
 
-config = MAPPOConfig().task("mpe/simple_spread").rsp(beta=0.01)
+config = MAPPOConfig().task("mpe/simple_spread").rsp(beta=0.1)
 
 stop = {"num_env_steps_sampled_lifetime": 300000}
 success = None

@@ -20,7 +20,7 @@ from rsp_rllib.tuned import run_tuned_example
 
 TASK = "smax/smacv2_5_units"
 
-config = MAPPOConfig().task(TASK).rsp(beta=0.01)
+config = MAPPOConfig().task(TASK).rsp(beta=0.1)
 
 # SMACv2's usual budget is 10M env steps; days on this machine, see above.
 stop = {"num_env_steps_sampled_lifetime": 2_000_000}

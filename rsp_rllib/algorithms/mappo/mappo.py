@@ -44,7 +44,7 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         >>> config = (
         ...     MAPPOConfig()
         ...     .task("builtin/distinct_roles")
-        ...     .rsp(beta=0.01)
+        ...     .rsp(beta=0.1)
         ... )
         >>> algo = config.build_algo()
     """

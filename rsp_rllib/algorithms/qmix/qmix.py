@@ -116,7 +116,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         ...     QMIXConfig()
         ...     .task("builtin/distinct_roles")
         ...     .training(mixer=VDNMixer)  # VDN instead of the QMIX mixer
-        ...     .rsp(beta=0.01)  # RSP's revised shared Q-network
+        ...     .rsp(beta=0.1)  # RSP's revised shared Q-network
         ... )
         >>> algo = config.build_algo()
     """
