@@ -53,9 +53,15 @@ class LearnerFactory:
             AgentIndexConnector(agent_ids=self.agent_ids, as_learner_connector=True)
         ]
         if self.rsp is not None and self.rsp.gate == "learned":
-            # Built with the default target; RSPPPOTorchLearner.build() gives it
-            # the core of the learner's (per-trial resolved) RSP options.
-            pieces.append(PreferenceTargetConnector())
+            # RSPPPOTorchLearner.build() then gives it the core of the learner's
+            # own (per trial resolved, where Tune searched them) RSP options.
+            pieces.append(
+                PreferenceTargetConnector(
+                    tau=self.rsp.tau,
+                    gamma=self.rsp.gamma,
+                    tau_window=self.rsp.tau_window,
+                )
+            )
         if self.user is not None:
             pieces += _as_list(self.user(input_observation_space, input_action_space))
         return pieces
