@@ -9,7 +9,9 @@ is imported on first use. Main entry points:
 * ``rsp_rllib.enable_rsp(config, ...)``: revise an existing multi-agent PPOConfig;
 * ``rsp_rllib.RSPPolicyModule`` / ``rsp_rllib.RSPRecurrentQModule``: the RLModules
   themselves (MAPPO's actor-critic, QMIX's GRU Q-network);
-* ``rsp_rllib.RSPMetricsCallback``: RSA / os / win-rate metrics.
+* ``rsp_rllib.RSPMetricsCallback``: RSA / os / win-rate metrics;
+* ``rsp_rllib.load_module`` / ``rsp_rllib.greedy_actions``: a trained module from a
+  checkpoint and its greedy actions, without Ray.
 """
 
 import importlib
@@ -28,6 +30,8 @@ _EXPORTS = {
     "RSPOptions": "rsp_rllib.algorithms.rsp_options",
     "RSPMetricsCallback": "rsp_rllib.callbacks",
     "enable_rsp": "rsp_rllib.enable",
+    "greedy_actions": "rsp_rllib.checkpoints",
+    "load_module": "rsp_rllib.checkpoints",
     "IndividualPolicyModule": "rsp_rllib.rl_modules",
     "RSPPolicyModule": "rsp_rllib.rl_modules",
     "RSPRecurrentQModule": "rsp_rllib.rl_modules",
@@ -67,4 +71,6 @@ __all__ = [
     "SharedRecurrentQModule",
     "VDNMixer",
     "enable_rsp",
+    "greedy_actions",
+    "load_module",
 ]

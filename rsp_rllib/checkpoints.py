@@ -106,6 +106,94 @@ def load_module(checkpoint: str | os.PathLike, module_id: str = C.SHARED_MODULE_
     return module
 
 
+def greedy_actions(
+    module: Any,
+    obs: dict[Any, Any],
+    agent_ids: Any,
+    state: dict[Any, Any] | None = None,
+) -> dict[Any, int]:
+    """Greedy actions of all agents at one step, from one of this package's modules.
+
+    Builds the batch the module expects (one row per agent, the agent-index column
+    in ``agent_ids``' order) and takes the best available action: the argmax of the
+    action logits (MAPPO modules) or of the Q-values over available actions (QMIX
+    modules, whose ``forward_inference`` is greedy).
+
+    Args:
+        module: An RLModule of this package (e.g. from :func:`load_module`).
+        obs: ``{agent: observation}`` for the agents acting now: a plain array, or
+            the wrapper's dict (``{"obs": ..., "action_mask": ...[, "state": ...]}``).
+            A plain array gets an all-ones action mask where the module expects one.
+        agent_ids: The ordered agent ids the module was trained with (the env's
+            ``possible_agents``).
+        state: For a recurrent module (GRU trunks: QMIX's agent network, MAPPO
+            with ``trunk="gru"``): a dict carried across the steps of an episode,
+            ``{}`` at its start; updated in place with each agent's new state.
+
+    Returns:
+        ``{agent: action}``.
+
+    Raises:
+        ValueError: For an agent not in ``agent_ids``, or a recurrent module
+            without ``state``.
+    """
+    import numpy as np
+    import torch
+    from ray.rllib.core.columns import Columns
+
+    order = list(agent_ids)
+    unknown = [a for a in obs if a not in order]
+    if unknown:
+        raise ValueError(f"agents {unknown} are not in agent_ids {order}")
+    initial = module.get_initial_state()
+    if initial and state is None:
+        raise ValueError(
+            f"{type(module).__name__} is recurrent: pass state={{}} at the start of "
+            "an episode and the same dict at every step"
+        )
+    agents = list(obs)
+    space = module.observation_space
+    dict_space = hasattr(space, "spaces")
+    rows = []
+    for a in agents:
+        o = obs[a]
+        if dict_space and not isinstance(o, dict):
+            o = {C.OBS_KEY: o}
+        if dict_space and C.ACTION_MASK_KEY in space.spaces:
+            o.setdefault(
+                C.ACTION_MASK_KEY, np.ones(space[C.ACTION_MASK_KEY].shape, np.float32)
+            )
+        rows.append(o)
+    if dict_space:
+        batch_obs = {
+            k: torch.as_tensor(np.stack([np.asarray(r[k], np.float32) for r in rows]))
+            for k in rows[0]
+        }
+    else:
+        batch_obs = torch.as_tensor(np.stack([np.asarray(r, np.float32) for r in rows]))
+    batch = {
+        Columns.OBS: batch_obs,
+        C.AGENT_INDEX: torch.tensor([order.index(a) for a in agents]),
+    }
+    if initial:
+        batch[Columns.STATE_IN] = {
+            k: torch.stack([state.get(a, initial)[k] for a in agents]) for k in initial
+        }
+    with torch.no_grad():
+        out = module.forward_inference(batch)
+    if initial:
+        for i, a in enumerate(agents):
+            state[a] = {k: v[i] for k, v in out[Columns.STATE_OUT].items()}
+    if Columns.ACTIONS in out:
+        actions = out[Columns.ACTIONS]
+    else:
+        logits = out[Columns.ACTION_DIST_INPUTS]
+        actions = logits.argmax(-1)
+    return {
+        a: int(x) for a, x in zip(agents, actions.reshape(-1).tolist(), strict=True)
+    }
+
+
 def checkpoint_config(checkpoint: str | os.PathLike) -> tuple[type, Any]:
     """``(algorithm class, AlgorithmConfig)`` stored in an algorithm checkpoint.
 
