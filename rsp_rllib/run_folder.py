@@ -56,14 +56,15 @@ def _pid_alive(pid: int) -> bool:
 
 
 @contextlib.contextmanager
-def run_lock(out_dir: Path) -> Iterator[None]:
-    """Holds ``out_dir``'s lock for the body (see the module docstring).
+def run_lock(out_dir: Path, name: str = LOCK_FILE) -> Iterator[None]:
+    """Holds the lock file ``out_dir/name`` for the body (see the module docstring;
+    sweeps lock ``STORAGE/.NAME.sweep.lock``).
 
     Raises:
         RunFolderError: If another live run holds it.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / LOCK_FILE
+    path = out_dir / name
     me = {
         "pid": os.getpid(),
         "host": socket.gethostname(),
@@ -87,7 +88,7 @@ def run_lock(out_dir: Path) -> Iterator[None]:
                 path.unlink(missing_ok=True)
                 continue
             raise RunFolderError(
-                f"{str(out_dir)!r} is in use by another run (pid {pid} on {host}, "
+                f"{str(path)!r}: in use by another run (pid {pid} on {host}, "
                 f"started {owner.get('started', '?')}): wait for it to finish or "
                 f"choose another --out. If that run is gone, delete "
                 f"{str(path)!r}."

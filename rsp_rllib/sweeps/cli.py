@@ -7,9 +7,11 @@ Both call :func:`run_from_args` with the same options, so a script in
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
 import sys
+from pathlib import Path
 from typing import Any
 
 from rsp_rllib.sweeps.grids import NAME_RE, SWEEPS, SweepPlan, plan_sweep
@@ -253,18 +255,29 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
         written["path"] = write_results(df, results, plan.name)
         written["df"] = df
 
-    started = _init_ray(args)
+    from rsp_rllib.run_folder import RunFolderError, run_lock
+    from rsp_rllib.sweeps.storage import is_uri
+
+    # One sweep per local storage and name at a time (a URI has no local lock).
+    lock = (
+        contextlib.nullcontext()
+        if is_uri(storage)
+        else run_lock(Path(storage), f".{plan.name}.sweep.lock")
+    )
+    started = False
     try:
-        run_sweep(
-            plan,
-            storage=storage,
-            resume=args.resume,
-            max_concurrent=args.max_concurrent,
-            max_failures=args.max_failures,
-            report_every_s=args.report_every,
-            on_experiment_done=save,
-        )
-    except FileExistsError as e:
+        with lock:
+            started = _init_ray(args)
+            run_sweep(
+                plan,
+                storage=storage,
+                resume=args.resume,
+                max_concurrent=args.max_concurrent,
+                max_failures=args.max_failures,
+                report_every_s=args.report_every,
+                on_experiment_done=save,
+            )
+    except (FileExistsError, RunFolderError) as e:
         print(f"rsp-rllib sweep: error: {e}", file=sys.stderr)
         return 2
     finally:

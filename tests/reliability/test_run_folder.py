@@ -107,7 +107,7 @@ def test_two_runs_into_one_folder(tmp_path):
             time.sleep(0.2)
         second = train(out, seed=1)
         assert second.returncode == 2
-        assert "is in use by another run (pid" in second.stderr
+        assert "in use by another run (pid" in second.stderr
         assert f"pid {first.pid}" in second.stderr
     finally:
         _, err = first.communicate(timeout=300)
@@ -188,3 +188,14 @@ def test_full_disk_keeps_the_last_good_files_and_resumes(tmp_path, small_disk):
     resumed = pd.read_parquet(out / "progress.parquet")
     assert len(resumed) > len(df) - 1
     assert resumed["iteration"].tolist() == list(range(len(resumed)))
+
+
+def test_a_second_sweep_into_one_storage_and_name_is_refused(tmp_path, capsys):
+    from rsp_rllib.cli import main
+
+    storage = tmp_path / "storage"
+    with run_folder.run_lock(storage, ".ablation-smoke.sweep.lock"):
+        code = main(["sweep", "ablation", "--smoke", "--storage", str(storage)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "in use by another run" in err and ".ablation-smoke.sweep.lock" in err
