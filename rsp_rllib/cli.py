@@ -12,7 +12,7 @@ from typing import Any
 from rsp_rllib.run_folder import RunFolderError
 
 
-def parse_env_config(pairs: list[str]) -> dict[str, Any]:
+def parse_env_config(pairs: list[str], flag: str = "--env-config") -> dict[str, Any]:
     """``["n_agents=4", "noise=0.1"]`` -> ``{"n_agents": 4, "noise": 0.1}``.
 
     Values are read as Python literals where they parse (numbers, bools, lists),
@@ -23,7 +23,7 @@ def parse_env_config(pairs: list[str]) -> dict[str, Any]:
         key, sep, raw = pair.partition("=")
         if not sep or not key:
             raise argparse.ArgumentTypeError(
-                f"--env-config expects key=value, got {pair!r}"
+                f"{flag} expects key=value, got {pair!r}"
             )
         try:
             out[key] = ast.literal_eval(raw)
@@ -109,6 +109,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY=VALUE",
         help="keyword arguments for the task's factory",
+    )
+    t.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="set AlgorithmConfig fields, e.g. --set lr=3e-4 gamma=0.95 "
+        "train_batch_size_per_learner=4000 (applied last; named in summary.json)",
     )
     t.add_argument(
         "--num-env-runners",
@@ -264,6 +273,11 @@ def main(argv: list[str] | None = None) -> int:
         get_algorithm(args.algo)
         resolve_env(args.env)
         env_config = parse_env_config(args.env_config)
+        overrides = parse_env_config(args.overrides, "--set")
+        if overrides:  # Unknown fields named before Ray starts.
+            from rsp_rllib.train import apply_overrides
+
+            apply_overrides(get_algorithm(args.algo).build(None), overrides)
         _check_checkpoint_args(args)
     except (
         ValueError,
@@ -298,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
             checkpoint_every=args.checkpoint_every,
             resume=args.resume,
             overwrite=args.overwrite,
+            overrides=overrides,
         )
     except IncompatibleCheckpointError as e:
         print(f"rsp-rllib: error: --resume: {e}", file=sys.stderr)

@@ -211,8 +211,13 @@ def build_config(
     num_envs_per_env_runner: int | None = None,
     eval_every_steps: int | None = 20_000,
     trunk: str | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> Any:
     """The config of one run, as ``rsp-rllib train`` and the sweeps build it.
+
+    ``overrides`` (``rsp-rllib train --set KEY=VALUE``) sets fields of the
+    AlgorithmConfig (``lr``, ``gamma``, ``train_batch_size_per_learner``, ...) last;
+    a key that is not a field raises ValueError naming it.
 
     Args:
         algo: Algorithm name (``rsp-rllib list-algos``).
@@ -245,7 +250,23 @@ def build_config(
         config.env_runners(num_envs_per_env_runner=num_envs_per_env_runner)
     if eval_every_steps is not None:
         configure_evaluation(config, eval_every_steps)
+    if overrides:
+        apply_overrides(config, overrides)
     return config
+
+
+def apply_overrides(config: Any, overrides: dict[str, Any]) -> None:
+    """Sets AlgorithmConfig fields by name; ValueError for a name that is none."""
+    unknown = sorted(
+        k for k in overrides if not hasattr(config, k) or k.startswith("_")
+    )
+    if unknown:
+        raise ValueError(
+            f"--set: {unknown} are not fields of {type(config).__name__} (e.g. lr, "
+            "gamma, train_batch_size_per_learner, num_epochs, minibatch_size, "
+            "entropy_coeff, grad_clip)"
+        )
+    config.update_from_dict(dict(overrides))
 
 
 def run_training(
@@ -265,6 +286,7 @@ def run_training(
     checkpoint_every: int | None = None,
     resume: bool = False,
     overwrite: bool = False,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Trains ``algo`` on ``env`` for at least ``steps`` env steps.
 
@@ -306,6 +328,7 @@ def run_training(
         num_envs_per_env_runner=num_envs_per_env_runner,
         eval_every_steps=eval_every_steps,
         trunk=trunk,
+        overrides=overrides,
     )
     out_dir = Path(out) if out is not None else None
     if checkpoint_every is not None and not (
@@ -329,6 +352,7 @@ def run_training(
         "verbose": verbose,
         "checkpoint_every": checkpoint_every,
         "resume": resume,
+        "overrides": overrides,
     }
     if out_dir is None:
         return _run(config, out_dir=None, **job)
@@ -351,6 +375,7 @@ def _run(
     verbose: bool,
     checkpoint_every: int | None,
     resume: bool,
+    overrides: dict[str, Any] | None,
 ) -> dict[str, Any]:
     """The body of :func:`run_training`, inside the run folder's lock."""
     import ray
@@ -430,6 +455,7 @@ def _run(
                 _write_progress(rows, algo, variant, env, seed, eff_beta, out_dir)
     finally:
         algorithm.stop()
+        _close_tensorboard(out_dir)
 
     last = rows[-1]
     summary = {
@@ -452,6 +478,8 @@ def _run(
         "train_time_s": train_time,
         "num_env_runners": num_env_runners,
         "num_envs_per_env_runner": config.num_envs_per_env_runner,
+        # The --set overrides of config fields (json-safe as given on the CLI).
+        "overrides": {k: _jsonable(v) for k, v in (overrides or {}).items()},
         # RSP's target and gate in the last iteration (None without a gate).
         "rsp_pref_target_mean": last.get("rsp_pref_target_mean"),
         "rsp_gate_mean": last.get("rsp_gate_mean"),
@@ -470,9 +498,57 @@ _RUN_COLUMNS = ("algo", "variant", "env", "seed", "beta")
 
 
 def _write_progress(rows, algo, variant, env, seed, beta, out_dir: Path) -> None:
+    """``progress.parquet`` and ``progress.csv`` (both atomic), and the newest row to
+    TensorBoard (``OUT/tb``, via tensorboardX: return, RSA, gate, target, losses
+    against env steps)."""
+    df = _frame(rows, algo, variant, env, seed, beta)
     path = out_dir / "progress.parquet"
     with run_folder.guard_write(path):
-        atomic_write_parquet(_frame(rows, algo, variant, env, seed, beta), path)
+        atomic_write_parquet(df, path)
+    with run_folder.guard_write(out_dir / "progress.csv"):
+        atomic_write_bytes(out_dir / "progress.csv", df.to_csv(index=False).encode())
+    with run_folder.guard_write(out_dir / TENSORBOARD_DIR):
+        _tensorboard(out_dir, rows[-1])
+
+
+#: Sub-folder of ``out`` with the TensorBoard event files (``tensorboard --logdir``).
+TENSORBOARD_DIR = "tb"
+_TB_WRITERS: dict[Path, Any] = {}
+
+
+def _tensorboard(out_dir: Path, row: dict[str, Any]) -> None:
+    from tensorboardX import SummaryWriter
+
+    writer = _TB_WRITERS.get(out_dir)
+    if writer is None:
+        writer = _TB_WRITERS[out_dir] = SummaryWriter(str(out_dir / TENSORBOARD_DIR))
+    step = int(row.get("env_steps") or 0)
+    for key, value in row.items():
+        if key in ("iteration", "env_steps") or not isinstance(value, (int, float)):
+            continue
+        if isinstance(value, bool) or not math.isfinite(value):
+            continue
+        group = (
+            "eval"
+            if key.startswith("eval_")
+            else ("rsp" if key.startswith("rsp_") else "train")
+        )
+        writer.add_scalar(f"{group}/{key}", value, step)
+    writer.flush()
+
+
+def _jsonable(value: Any) -> Any:
+    try:
+        json.dumps(value)
+    except TypeError:
+        return repr(value)
+    return value
+
+
+def _close_tensorboard(out_dir: Path | None) -> None:
+    writer = _TB_WRITERS.pop(out_dir, None) if out_dir is not None else None
+    if writer is not None:
+        writer.close()
 
 
 def _rows_before(progress: Path, iteration: int) -> list[dict[str, Any]]:

@@ -189,3 +189,58 @@ def test_version_and_a_light_import():
     assert rsp_rllib.MAPPOConfig.__name__ == "MAPPOConfig"  # Loaded on first use.
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = rsp_rllib.nope
+
+
+def test_set_overrides_and_standard_logs(tmp_path):
+    out = tmp_path / "run"
+    proc = run_cli(
+        "train",
+        "--algo",
+        "mappo-rsp",
+        "--env",
+        "builtin/same_action",
+        "--steps",
+        "2000",
+        "--out",
+        str(out),
+        "--eval-every",
+        "0",
+        "--set",
+        "lr=0.001",
+        "num_epochs=2",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["overrides"] == {"lr": 0.001, "num_epochs": 2}
+    csv = pd.read_csv(out / "progress.csv")
+    assert {"episode_return_mean", "rsa_mean", "rsp_gate_mean"} <= set(csv.columns)
+    tags = set(tensorboard_scalar_tags(out / "tb"))
+    for tag in (
+        "train/episode_return_mean",
+        "train/rsa_mean",
+        "rsp/rsp_gate_mean",
+        "rsp/rsp_pref_target_mean",
+    ):
+        assert tag in tags, sorted(tags)
+    bad = run_cli(
+        "train", "--algo", "mappo", "--env", "builtin/same_action", "--set", "lrr=1"
+    )
+    assert bad.returncode == 2 and "['lrr'] are not fields of MAPPOConfig" in bad.stderr
+
+
+def tensorboard_scalar_tags(folder):
+    """Scalar tags in the TensorBoard event files under ``folder`` (TFRecord framing:
+    length, its CRC, the Event proto, its CRC)."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    for path in folder.glob("events.out.tfevents.*"):
+        data = path.read_bytes()
+        pos = 0
+        while pos < len(data):
+            (length,) = struct.unpack("<Q", data[pos : pos + 8])
+            event = event_pb2.Event.FromString(data[pos + 12 : pos + 12 + length])
+            pos += 12 + length + 4
+            for value in event.summary.value:
+                yield value.tag
