@@ -179,19 +179,22 @@ def greedy_actions(
         batch[Columns.STATE_IN] = {
             k: torch.stack([state.get(a, initial)[k] for a in agents]) for k in initial
         }
+    if getattr(module, "cfg", {}).get("obs_last_action"):  # QMIX: previous action.
+        batch[C.LAST_ACTION] = torch.tensor(
+            [state.get(a, {}).get("last_action", -1) for a in agents]
+        )
     with torch.no_grad():
         out = module.forward_inference(batch)
-    if initial:
-        for i, a in enumerate(agents):
-            state[a] = {k: v[i] for k, v in out[Columns.STATE_OUT].items()}
     if Columns.ACTIONS in out:
         actions = out[Columns.ACTIONS]
     else:
-        logits = out[Columns.ACTION_DIST_INPUTS]
-        actions = logits.argmax(-1)
-    return {
-        a: int(x) for a, x in zip(agents, actions.reshape(-1).tolist(), strict=True)
-    }
+        actions = out[Columns.ACTION_DIST_INPUTS].argmax(-1)
+    actions = actions.reshape(-1)
+    if initial:
+        for i, a in enumerate(agents):
+            state[a] = {k: v[i] for k, v in out[Columns.STATE_OUT].items()}
+            state[a]["last_action"] = int(actions[i])
+    return {a: int(x) for a, x in zip(agents, actions.tolist(), strict=True)}
 
 
 def checkpoint_config(checkpoint: str | os.PathLike) -> tuple[type, Any]:

@@ -22,9 +22,7 @@ def parse_env_config(pairs: list[str], flag: str = "--env-config") -> dict[str, 
     for pair in pairs:
         key, sep, raw = pair.partition("=")
         if not sep or not key:
-            raise argparse.ArgumentTypeError(
-                f"{flag} expects key=value, got {pair!r}"
-            )
+            raise argparse.ArgumentTypeError(f"{flag} expects key=value, got {pair!r}")
         try:
             out[key] = ast.literal_eval(raw)
         except (ValueError, SyntaxError):

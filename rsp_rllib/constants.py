@@ -39,6 +39,9 @@ INFO_ALIVE_KEY = "alive"
 # ---------------------------------------------------------------------------
 #: int64 [B], the agent's position in the ordered agent list.
 AGENT_INDEX = "rsp_agent_index"
+#: int64 [B], each row's previous action (-1 at an episode's first step): the
+#: QMIX agent network's last-action input at inference (pymarl2's obs_last_action).
+LAST_ACTION = "rsp_last_action"
 #: float32 [B], observation similarity os^t of the row's timestep (train batch only).
 OBS_SIMILARITY = "rsp_obs_similarity"
 #: float32 [B], the relative observation spread x^t of the row's timestep (train

@@ -28,7 +28,10 @@ Layouts:
   (unmasked) and, with a weight network, ``rsp_gate`` ``[B, T, n]``.
 
 ``model_config`` keys: ``n_agents`` (required), ``hidden`` (GRU width, 64),
-``agent_id_onehot`` (True), ``epsilon_start`` (1.0), ``epsilon_finish`` (0.05),
+``agent_id_onehot`` (True), ``obs_last_action`` (False here; QMIXConfig's
+default True: pymarl2's input of the agent's previous action, one-hot, zeros at
+an episode's first step; inference then needs the ``rsp_last_action`` column,
+-1 at an episode's start), ``epsilon_start`` (1.0), ``epsilon_finish`` (0.05),
 ``epsilon_anneal_steps`` (100_000), and for RSP ``gate`` ("learned" | "none"),
 ``gate_hidden`` ([32]), ``share_trunk`` (False), ``individual_hidden`` (None: the
 GRU width), ``individual_trunk`` (None = "mlp": feed-forward, no state; or "gru").
@@ -60,6 +63,7 @@ from rsp_rllib.rl_modules.spaces import flat_dim, parse_agent_spaces
 _DEFAULTS: dict[str, Any] = {
     "hidden": 64,
     "agent_id_onehot": True,
+    "obs_last_action": False,
     "epsilon_start": 1.0,
     "epsilon_finish": 0.05,
     "epsilon_anneal_steps": 100_000,
@@ -111,6 +115,12 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
         self._dict_obs = spaces.dict_obs
         self.obs_dim = spaces.obs_dim
         self._has_mask = spaces.has_mask
+        if not isinstance(cfg["obs_last_action"], bool):
+            raise ValueError(
+                f"obs_last_action must be True or False, got {cfg['obs_last_action']!r}"
+            )
+        #: The agent network's input width: the observation (+ last action one-hot).
+        self.in_dim = self.obs_dim + (self.n_actions if cfg["obs_last_action"] else 0)
         self.net = self._build_net()
         self._initial = dict(self.net.initial_state())
 
@@ -174,6 +184,15 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
             )
         else:
             idx = torch.zeros(b, dtype=torch.long, device=x.device)
+        if self.cfg["obs_last_action"]:
+            if C.LAST_ACTION not in batch:
+                raise KeyError(
+                    f"{type(self).__name__} was built with obs_last_action=True and "
+                    f"needs the batch column {C.LAST_ACTION!r} (each row's previous "
+                    "action, -1 at an episode's first step; QMIXEnvRunner adds it)"
+                )
+            last = batch[C.LAST_ACTION].reshape(b).long()
+            x = torch.cat([x, self._one_hot(last)], dim=-1)
         state_in = batch.get(Columns.STATE_IN)
         if state_in is None:
             state_in = {
@@ -181,6 +200,11 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
             }
         q, state_out, _ = self.net(x.unsqueeze(1), idx.unsqueeze(1), state_in)
         return q[:, 0], mask, state_out, time_ranked
+
+    def _one_hot(self, actions: torch.Tensor) -> torch.Tensor:
+        """One-hot of ``actions`` (any shape) over the action space; -1 -> zeros."""
+        hot = torch.nn.functional.one_hot(actions.clamp(min=0), self.n_actions)
+        return hot.to(torch.float32) * (actions >= 0).unsqueeze(-1)
 
     def _select(self, batch: dict[str, Any], epsilon: float) -> dict[str, Any]:
         q, mask, state_out, time_ranked = self._rows_forward(batch)
@@ -199,7 +223,15 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
                 f"{tuple(x.shape)}"
             )
         b, t, n, _ = x.shape
-        rows = x.permute(0, 2, 1, 3).reshape(b * n, t, self.obs_dim)
+        if self.cfg["obs_last_action"]:
+            # pymarl2's _build_inputs: step s sees the one-hot of action s-1 (zeros
+            # at s = 0); the final observation (s = T) sees the last action taken.
+            acts = batch[Columns.ACTIONS].long()  # [B, T_a, n]
+            prev = torch.full((b, t, n), -1, dtype=torch.long, device=x.device)
+            k = min(t - 1, acts.shape[1])
+            prev[:, 1 : k + 1] = acts[:, :k]
+            x = torch.cat([x, self._one_hot(prev)], dim=-1)
+        rows = x.permute(0, 2, 1, 3).reshape(b * n, t, self.in_dim)
         idx = torch.arange(n, device=x.device).repeat(b).unsqueeze(1).expand(b * n, t)
         state0 = {k: v.to(x.device).expand(b * n, -1) for k, v in self._initial.items()}
         q, _, extra = net(rows, idx, state0)
@@ -238,7 +270,7 @@ class SharedRecurrentQModule(RecurrentQModule):
 
     def _build_net(self) -> nn.Module:
         return RecurrentQNetwork(
-            self.obs_dim,
+            self.in_dim,
             self.n_actions,
             self.n_agents,
             hidden=self.cfg["hidden"],
@@ -261,7 +293,7 @@ class RSPRecurrentQModule(RecurrentQModule):
         if cfg["gate"] not in _GATES:
             raise ValueError(f"gate must be one of {_GATES}, got {cfg['gate']!r}")
         return RSPRecurrentQNetwork(
-            self.obs_dim,
+            self.in_dim,
             self.n_actions,
             self.n_agents,
             hidden=cfg["hidden"],

@@ -158,6 +158,9 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         self._cur_obs = np.zeros((num, n, self._obs_dim), np.float32)
         self._cur_avail = np.ones((num, n, self._n_actions), np.float32)
         self._agent_index = torch.arange(n).repeat(num)
+        #: Each env-agent's previous action (-1 at an episode's first step): the
+        #: agent network's last-action input (QMIXConfig obs_last_action).
+        self._last_actions = np.full((num, n), -1, np.int64)
         self._module_id = C.SHARED_MODULE_ID
 
     # -- state ----------------------------------------------------------------------
@@ -209,6 +212,7 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         ro.t = 0
         ro.infos = [infos]
         self._write_obs(i, obs, 0)
+        self._last_actions[i] = -1
         n = len(self._agent_ids)
         for h in self._h.values():
             h[i * n : (i + 1) * n] = 0.0
@@ -299,7 +303,9 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         num, n = self._cur_obs.shape[:2]
         avail = torch.from_numpy(self._cur_avail).view(num * n, -1)
         if random_actions or self.module is None:
-            return random_available(avail).numpy().reshape(num, n)
+            actions = random_available(avail).numpy().reshape(num, n)
+            self._last_actions[:] = actions
+            return actions
         module = self.module[self._module_id]
         obs = {C.OBS_KEY: torch.from_numpy(self._cur_obs).view(num * n, -1)}
         if self._has_mask:
@@ -309,6 +315,7 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         batch = {
             Columns.OBS: obs,
             C.AGENT_INDEX: self._agent_index,
+            C.LAST_ACTION: torch.from_numpy(self._last_actions.reshape(-1).copy()),
             Columns.STATE_IN: self._h,
         }
         device = self._device
@@ -327,7 +334,9 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
             else:
                 out = module._forward_inference(batch)
         self._h = {k: v.detach().cpu() for k, v in out[Columns.STATE_OUT].items()}
-        return out[Columns.ACTIONS].cpu().numpy().reshape(num, n)
+        actions = out[Columns.ACTIONS].cpu().numpy().reshape(num, n)
+        self._last_actions[:] = actions
+        return actions
 
     # -- the loop ---------------------------------------------------------------------
     @override(MultiAgentEnvRunner)

@@ -150,6 +150,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         self.target_update_interval = 200
         self.team_reward = "mean"
         self.time_limit_terminal = False
+        self.obs_last_action = True
         self.checkpoint_replay = True
         self.learner_threads = None
         self.sample_ahead = True
@@ -184,6 +185,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         target_update_interval: int = NotProvided,
         team_reward: str = NotProvided,
         time_limit_terminal: bool = NotProvided,
+        obs_last_action: bool = NotProvided,
         checkpoint_replay: bool = NotProvided,
         learner_threads: int | None = NotProvided,
         sample_ahead: bool = NotProvided,
@@ -214,6 +216,9 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 False (bootstrap, as pymarl / EPyMARL). For tasks whose observation
                 and state carry no time, the bootstrapped values drift towards the
                 infinite-horizon value; see results/qmix/mpe_diagnosis.md.
+            obs_last_action: Feed the agent network its previous action (one-hot,
+                zeros at an episode's first step) with the observation, as
+                pymarl2's fine-tuned QMIX does (default True).
             checkpoint_replay: Save the replay buffer's contents in checkpoints
                 (default True; False keeps checkpoints small, and a restored run
                 refills the buffer before it trains again).
@@ -243,6 +248,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             "target_update_interval": target_update_interval,
             "team_reward": team_reward,
             "time_limit_terminal": time_limit_terminal,
+            "obs_last_action": obs_last_action,
             "checkpoint_replay": checkpoint_replay,
             "learner_threads": learner_threads,
             "sample_ahead": sample_ahead,
@@ -315,6 +321,10 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 f"episodes_per_update must be a number > 0, got "
                 f"{self.episodes_per_update!r}"
             )
+        if not isinstance(self.obs_last_action, bool):
+            raise ValueError(
+                f"obs_last_action must be True or False, got {self.obs_last_action!r}"
+            )
         if not isinstance(self.time_limit_terminal, bool):
             raise ValueError(
                 "time_limit_terminal must be True or False, got "
@@ -363,6 +373,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             "n_agents": len(self.get_agent_ids()),
             "hidden": int(self.rnn_hidden_dim),
             "agent_id_onehot": self.agent_id_onehot,
+            "obs_last_action": self.obs_last_action,
             "epsilon_start": float(self.epsilon_start),
             "epsilon_finish": float(self.epsilon_finish),
             "epsilon_anneal_steps": int(self.epsilon_anneal_steps),

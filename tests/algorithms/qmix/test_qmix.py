@@ -1,5 +1,7 @@
 """QMIX / VDN / QMIX-RSP on RLlib: config errors, sampling, learner, training."""
 
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -78,12 +80,15 @@ def test_other_config_errors():
         QMIXConfig().sharing("none")
 
 
-def test_env_without_state_needs_a_stateless_mixer():
+def test_env_without_state_mixes_on_concatenated_observations():
+    # The QMIX mixer's state is then the agents' concatenated observations (it once
+    # was an error); VDN reads no state at all.
     config = QMIXConfig().task(MASKED, {"with_state": False})
-    with pytest.raises(ValueError, match="no working state.*QMIX mixer"):
-        config.validate()
-    # VDN reads no state: the same env is fine.
-    QMIXConfig().training(mixer=VDNMixer).task(MASKED, {"with_state": False}).validate()
+    config.validate()
+    assert config.env_config["with_state"] == "auto"
+    vdn = QMIXConfig().training(mixer=VDNMixer).task(MASKED, {"with_state": False})
+    vdn.validate()
+    assert vdn.env_config["with_state"] is False
 
 
 def test_rsp_switch_and_module_classes():
@@ -136,11 +141,16 @@ def test_forward_inference_is_greedy_over_available_actions(ray_start):
                 C.ACTION_MASK_KEY: mask,
             },
             C.AGENT_INDEX: torch.arange(2).repeat(32),
+            # Previous actions, -1 at an episode's first step (pymarl2's input).
+            C.LAST_ACTION: torch.randint(-1, 4, (64,), generator=g),
         }
         out = module.forward_inference(batch)
         state_in = {k: v.expand(64, -1) for k, v in module.get_initial_state().items()}
+        last = batch[C.LAST_ACTION]
+        last_hot = torch.nn.functional.one_hot(last.clamp(min=0), 4).float()
+        last_hot[last < 0] = 0.0
         q, _, _ = module.net(
-            batch[Columns.OBS][C.OBS_KEY].unsqueeze(1),
+            torch.cat([batch[Columns.OBS][C.OBS_KEY], last_hot], -1).unsqueeze(1),
             batch[C.AGENT_INDEX].unsqueeze(1),
             state_in,
         )
@@ -272,12 +282,14 @@ def test_short_training_run_reports_metrics(ray_start, variant):
 
 
 def test_rllib_generic_env_runner_works_too(ray_start):
-    """The module is a regular stateful RLModule: RLlib's own runner can sample."""
+    """The module is a regular stateful RLModule: RLlib's own runner can sample
+    (without the last-action input, whose column only QMIXEnvRunner adds)."""
     from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 
     config = small(QMIXConfig().task("builtin/same_action").rsp()).env_runners(
         env_runner_cls=MultiAgentEnvRunner
     )
+    config.training(obs_last_action=False)
     algo = build(config.training(train_batch_episodes=8))
     try:
         result = algo.train()
@@ -297,9 +309,21 @@ def test_remote_env_runners_get_the_learner_weights(ray_start):
         for _ in range(2):
             algo.train()
         learner_state = algo.learner_group.get_weights()[C.SHARED_MODULE_ID]
-        remote = algo.env_runner_group.foreach_env_runner(
-            lambda r: r.module[C.SHARED_MODULE_ID].get_state(), local_env_runner=False
-        )[0]
+        # The sync after the updates is fire-and-forget (RLlib's sync_weights);
+        # under load it can land after a first look: poll, bounded.
+        deadline = time.monotonic() + 60
+        while True:
+            remote = algo.env_runner_group.foreach_env_runner(
+                lambda r: r.module[C.SHARED_MODULE_ID].get_state(),
+                local_env_runner=False,
+            )[0]
+            same = all(
+                np.array_equal(np.asarray(v), np.asarray(learner_state[k]))
+                for k, v in remote.items()
+            )
+            if same or time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
         assert set(remote) <= set(learner_state)
         assert not any(k.startswith("_target") for k in remote)
         for key, value in remote.items():
@@ -434,3 +458,78 @@ def test_rsp_solves_distinct_roles_where_plain_sharing_cannot(ray_start):
 
     assert _greedy_return(config(False), 30_000) < 25 / 3 + 0.5
     assert _greedy_return(config(True), 30_000) > 20.0
+
+
+@pytest.mark.parametrize("variant", ["qmix", "qmix-rsp"])
+def test_last_action_input_matches_pymarl2_stepwise(ray_start, variant):
+    """pymarl2's mac.forward(batch, t) builds [obs_t, onehot(u_{t-1}) (zeros at t=0),
+    agent id] and steps the GRU once per t. The train layout (whole sequences, last
+    actions from the batch) must give the same Q-values as stepping the inference
+    layout with the rsp_last_action column, step by step."""
+    algo = _filled_algo(small(get_algorithm(variant).build(None).task(MASKED)))
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module[C.SHARED_MODULE_ID].unwrapped()
+        assert module.cfg["obs_last_action"]
+        batch = _tensor_batch(learner, algo)
+        with torch.no_grad():
+            q_train = module.forward_train(batch)[C.Q_VALUES]  # [B, T+1, n, A]
+        obs = batch[Columns.OBS][C.OBS_KEY]
+        acts = batch[Columns.ACTIONS].long()
+        b, t1, n, _ = obs.shape
+        state = {k: v.expand(b * n, -1) for k, v in module.get_initial_state().items()}
+        for t in range(t1):
+            last = (
+                torch.full((b * n,), -1, dtype=torch.long)
+                if t == 0
+                else acts[:, t - 1].reshape(b * n)
+            )
+            step = {
+                Columns.OBS: {
+                    C.OBS_KEY: obs[:, t].reshape(b * n, -1),
+                    C.ACTION_MASK_KEY: torch.ones(b * n, q_train.shape[-1]),
+                },
+                C.AGENT_INDEX: torch.arange(n).repeat(b),
+                C.LAST_ACTION: last,
+                Columns.STATE_IN: state,
+            }
+            with torch.no_grad():
+                q, _, state, _ = module._rows_forward(step)
+            torch.testing.assert_close(
+                q.view(b, n, -1), q_train[:, t], rtol=1e-5, atol=1e-5
+            )
+    finally:
+        algo.stop()
+
+
+def test_td_loss_is_half_the_masked_mean_squared_error(ray_start):
+    """pymarl2's nq_learner: loss = sum(0.5 * td^2 * mask) / sum(mask)."""
+    algo = _filled_algo(small(QMIXConfig().task(MASKED)))
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module[C.SHARED_MODULE_ID].unwrapped()
+        mixer = learner.module[C.MIXER_MODULE_ID].unwrapped()
+        batch = _tensor_batch(learner, algo)
+        with torch.no_grad():
+            fwd = module.forward_train(batch)
+            loss = learner.compute_loss_for_module(
+                module_id=C.SHARED_MODULE_ID,
+                config=algo.config,
+                batch=batch,
+                fwd_out=fwd,
+            )
+            q = fwd[C.Q_VALUES]
+            acts = batch[Columns.ACTIONS].long()
+            t = acts.shape[1]
+            chosen = q[:, :t].gather(-1, acts.unsqueeze(-1)).squeeze(-1)
+            q_tot = mixer.forward_train(
+                {C.AGENT_QS: chosen, C.STATE_KEY: batch[C.STATE_KEY][:, :t]}
+            )[C.Q_TOT]
+            targets = learner.compute_targets(
+                batch=batch, q_online=q, config=algo.config
+            )
+            mask = batch[Columns.LOSS_MASK].float()
+            reference = (0.5 * (q_tot - targets) ** 2 * mask).sum() / mask.sum()
+        torch.testing.assert_close(loss, reference)
+    finally:
+        algo.stop()

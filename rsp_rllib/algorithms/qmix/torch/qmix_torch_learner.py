@@ -2,7 +2,8 @@
 
 masks -> Q of taken actions -> double-Q target (argmax of the online network over
 available actions, evaluated by the target network) -> mix (online and target
-mixer on the state) -> TD(lambda) targets -> masked MSE -> (RSP) preference loss.
+mixer on the state) -> TD(lambda) targets -> 0.5 x masked mean squared TD error
+(pymarl2's nq_learner) -> (RSP) preference loss.
 Gradient clipping (global norm over agent network and mixer together) and the
 optimizer step are RLlib's; target syncing is ``QMIXLearner``'s.
 """
@@ -147,7 +148,8 @@ class QMIXTorchLearner(QMIXLearner, TorchLearner):
         )[C.Q_TOT]  # [B, T]
         td = (q_tot - targets) * mask
         n_valid = mask.sum().clamp(min=1.0)
-        loss = (td**2).sum() / n_valid
+        # pymarl2's nq_learner: 0.5 * squared TD error, masked mean.
+        loss = 0.5 * (td**2).sum() / n_valid
 
         stats = {
             C.QMIX_LOSS: loss.detach(),
