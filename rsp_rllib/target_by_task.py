@@ -208,8 +208,8 @@ def main(argv: list[str] | None = None) -> int:
                     print(rows[-1], flush=True)
         finally:
             ray.shutdown()
-    new = pd.DataFrame(rows)
-    if not old.empty:  # Keep rows of tasks / phases this call did not measure.
+    new = pd.DataFrame(rows) if rows else old
+    if rows and not old.empty:  # Keep rows of tasks / phases this call did not measure.
         key = set(zip(new["task"], new["phase"], strict=True))
         old = old[
             [
@@ -222,6 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     for col in ("steps", "episodes", "seeds"):
         if col in new:
             new[col] = new[col].astype("Int64")
+    shown = new.astype(object).where(new.notna(), "")
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(csv, new.to_csv(index=False).encode())
     md = [
@@ -233,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         "`random` = uniformly random valid actions, other phases = the last "
         "training iteration of MAPPO-RSP / QMIX-RSP (mean over seeds).",
         "",
-        new.to_markdown(index=False, floatfmt=".3f", missingval=""),
+        shown.to_markdown(index=False, floatfmt=".3f"),
         "",
     ]
     atomic_write_bytes(args.out / "target_by_task.md", "\n".join(md).encode())
