@@ -26,9 +26,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import ray
 import torch
 from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
+from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
@@ -44,6 +46,7 @@ from ray.rllib.utils.metrics import (
     REPLAY_BUFFER_SAMPLE_TIMER,
     SYNCH_WORKER_WEIGHTS_TIMER,
     TIMERS,
+    WEIGHTS_SEQ_NO,
 )
 
 from rsp_rllib import constants as C
@@ -79,8 +82,11 @@ def _tune_learner_process(threads: int) -> None:
     tune_malloc()
 
 
-def _sample_with_metrics(runner: Any) -> tuple[list[Any], Any]:
-    """Runs on a remote env runner: one sample and the metrics that go with it."""
+def _sample_with_metrics(runner: Any, state: Any = None) -> tuple[list[Any], Any]:
+    """Runs on a remote env runner: the latest weights (when given), then one sample
+    and the metrics that go with it."""
+    if state is not None:
+        runner.set_state(state)
     return runner.sample(), runner.get_metrics()
 
 
@@ -550,9 +556,29 @@ class QMIX(Algorithm):
         return episodes, [metrics for _, (_, metrics) in ready]
 
     def _start_samples(self, actor_ids: list[int]) -> None:
+        """Starts a sample on each runner, with the learner's current weights.
+
+        The weights travel with the request: RLlib's ``sync_weights`` allows one
+        ``set_state`` request in flight per runner and drops the next one, and with
+        a sample in flight its request waits behind it, so under load a runner could
+        miss syncs and sample from weights several iterations old.
+        """
         if actor_ids:
+            state = self.learner_group.get_state(
+                components=f"{COMPONENT_LEARNER}/{COMPONENT_RL_MODULE}/"
+                f"{C.SHARED_MODULE_ID}",
+                inference_only=True,
+            )[COMPONENT_LEARNER]
+            state = {
+                k: v
+                for k, v in state.items()
+                if k in (COMPONENT_RL_MODULE, WEIGHTS_SEQ_NO)
+            }
             self.env_runner_group.foreach_env_runner_async(
-                _sample_with_metrics, tag=_SAMPLE_TAG, remote_worker_ids=actor_ids
+                _sample_with_metrics,
+                tag=_SAMPLE_TAG,
+                kwargs={"state": ray.put(state)},
+                remote_worker_ids=actor_ids,
             )
             self._sampling |= set(actor_ids)
 

@@ -300,10 +300,13 @@ def test_rllib_generic_env_runner_works_too(ray_start):
 
 
 def test_remote_env_runners_get_the_learner_weights(ray_start):
+    # Synchronous sampling: after train() the runner must hold the learner's weights.
+    # (With sample_ahead each sample request carries the weights at its start, so a
+    # runner is one iteration behind by design; test_sample_ahead covers that.)
     algo = build(
-        small(QMIXConfig().task("builtin/same_action").rsp()).env_runners(
-            num_env_runners=1
-        )
+        small(QMIXConfig().task("builtin/same_action").rsp())
+        .env_runners(num_env_runners=1)
+        .training(sample_ahead=False)
     )
     try:
         for _ in range(2):
