@@ -61,12 +61,17 @@ def test_rsp_module_from_checkpoint_acts_greedily(ray_start, tmp_path):
     assert steps == 25 and np.isfinite(team_return)
 
 
-def test_module_path_names_the_modules_there(ray_start, tmp_path):
-    algo = small_config("mappo-rsp", seed=0).build_algo()
+def _saved(name: str, folder) -> None:
+    """An untrained ``name`` algorithm saved to ``folder``."""
+    algo = small_config(name, seed=0).build_algo()
     try:
-        algo.save_to_path(tmp_path / "ckpt")
+        algo.save_to_path(folder)
     finally:
         algo.stop()
+
+
+def test_module_path_names_the_modules_there(ray_start, tmp_path):
+    _saved("mappo-rsp", tmp_path / "ckpt")
     assert module_path(tmp_path / "ckpt").name == C.SHARED_MODULE_ID
     with pytest.raises(FileNotFoundError, match=r"no module 'policy'.*\['shared'\]"):
         module_path(tmp_path / "ckpt", "policy")
@@ -75,11 +80,7 @@ def test_module_path_names_the_modules_there(ray_start, tmp_path):
 
 
 def test_greedy_actions_of_a_qmix_module_and_bad_agents(ray_start, tmp_path):
-    algo = small_config("qmix-rsp", seed=0).build_algo()
-    try:
-        algo.save_to_path(tmp_path / "ckpt")
-    finally:
-        algo.stop()
+    _saved("qmix-rsp", tmp_path / "ckpt")
     module = load_module(tmp_path / "ckpt")
     env = RSPMultiAgentEnv({"env": "builtin/distinct_roles"})
     agents = list(env.possible_agents)
