@@ -124,7 +124,10 @@ def trained(task: str, algo: str, steps: int, seeds: list[int], runs: Path) -> d
         out = runs / name
         if not (out / "summary.json").exists():
             print(f"=== {algo} on {task}, seed {seed}, {steps} env steps", flush=True)
-            run_training(algo=algo, env=task, steps=steps, seed=seed, out=out)
+            # A run without summary.json did not finish: start it again.
+            run_training(
+                algo=algo, env=task, steps=steps, seed=seed, out=out, overwrite=True
+            )
         last = pd.read_parquet(out / "progress.parquet").iloc[-1]
         rows.append({k: float(last[col]) for k, col in _TRAINED.items()})
     df = pd.DataFrame(rows)
