@@ -206,10 +206,7 @@ def _check_checkpoint_args(args: argparse.Namespace) -> None:
         from rsp_rllib import run_folder
 
         out = Path(args.out)
-        if args.resume and args.overwrite:
-            raise ValueError(
-                "--resume continues a run and --overwrite replaces it: pass one of them"
-            )
+        run_folder.check_resume_or_overwrite(args.resume, args.overwrite)
         if not args.overwrite:  # Refuses a folder with results (no deletion here).
             run_folder.check_start(out, resume=args.resume, overwrite=False)
         if args.resume:

@@ -104,6 +104,14 @@ def run_lock(out_dir: Path, name: str = LOCK_FILE) -> Iterator[None]:
                 path.unlink()
 
 
+def check_resume_or_overwrite(resume: bool, overwrite: bool) -> None:
+    """RunFolderError when both are asked for (they contradict each other)."""
+    if resume and overwrite:
+        raise RunFolderError(
+            "--resume continues a run and --overwrite replaces it: pass one of them"
+        )
+
+
 def check_start(out_dir: Path, *, resume: bool, overwrite: bool) -> None:
     """Refuses to start a new run over an earlier run's results.
 
@@ -114,10 +122,7 @@ def check_start(out_dir: Path, *, resume: bool, overwrite: bool) -> None:
         RunFolderError: If ``out_dir`` holds results and neither flag is given, or
             both are.
     """
-    if resume and overwrite:
-        raise RunFolderError(
-            "--resume continues a run and --overwrite replaces it: pass one of them"
-        )
+    check_resume_or_overwrite(resume, overwrite)
     found = [n for n in RESULT_FILES if (out_dir / n).exists()]
     if not found or resume:
         return

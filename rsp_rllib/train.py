@@ -421,6 +421,9 @@ def _run(
         print(f"resumed from {ckpt_dir} at iteration {i}", flush=True)
     else:
         algorithm = config.build_algo()
+    progress = None
+    if out_dir is not None:
+        progress = _ProgressWriter(out_dir, algo, variant, env, seed, eff_beta)
     try:
         while True:
             evaluated = evaluation_episodes(algorithm)
@@ -442,20 +445,23 @@ def _run(
             if verbose:
                 eta = max(steps - done, 0) / sps if sps > 0 else float("nan")
                 print(progress_line(i, row, steps, sps, eta), flush=True)
-            if out_dir is not None:
-                _write_progress(rows, algo, variant, env, seed, eff_beta, out_dir)
+            if progress is not None:
+                progress.write(rows)
             i += 1
             if checkpoint_every and (done >= steps or i % checkpoint_every == 0):
                 run_folder.save_checkpoint(algorithm, out_dir)
             if done >= steps:
                 break
         if eval_every_steps is not None and rows[-1]["eval_num_episodes"] is None:
-            rows[-1].update(eval_metrics({"evaluation": algorithm.evaluate()}))
-            if out_dir is not None:
-                _write_progress(rows, algo, variant, env, seed, eff_beta, out_dir)
+            final = eval_metrics({"evaluation": algorithm.evaluate()})
+            rows[-1].update(final)
+            if progress is not None:
+                # TensorBoard already holds the row's training scalars.
+                progress.write(rows, tensorboard_keys=set(final))
     finally:
         algorithm.stop()
-        _close_tensorboard(out_dir)
+        if progress is not None:
+            progress.close()
 
     last = rows[-1]
     summary = {
@@ -497,44 +503,61 @@ CHECKPOINT_DIR = run_folder.CHECKPOINT_DIR
 _RUN_COLUMNS = ("algo", "variant", "env", "seed", "beta")
 
 
-def _write_progress(rows, algo, variant, env, seed, beta, out_dir: Path) -> None:
-    """``progress.parquet`` and ``progress.csv`` (both atomic), and the newest row to
-    TensorBoard (``OUT/tb``, via tensorboardX: return, RSA, gate, target, losses
-    against env steps)."""
-    df = _frame(rows, algo, variant, env, seed, beta)
-    path = out_dir / "progress.parquet"
-    with run_folder.guard_write(path):
-        atomic_write_parquet(df, path)
-    with run_folder.guard_write(out_dir / "progress.csv"):
-        atomic_write_bytes(out_dir / "progress.csv", df.to_csv(index=False).encode())
-    with run_folder.guard_write(out_dir / TENSORBOARD_DIR):
-        _tensorboard(out_dir, rows[-1])
-
-
 #: Sub-folder of ``out`` with the TensorBoard event files (``tensorboard --logdir``).
 TENSORBOARD_DIR = "tb"
-_TB_WRITERS: dict[Path, Any] = {}
 
 
-def _tensorboard(out_dir: Path, row: dict[str, Any]) -> None:
-    from tensorboardX import SummaryWriter
+class _ProgressWriter:
+    """A run's progress files: ``progress.parquet`` and ``progress.csv`` (all rows,
+    atomic) and the newest row's scalars to TensorBoard (``OUT/tb``, tensorboardX:
+    train / eval / rsp groups against env steps). Write errors name the path."""
 
-    writer = _TB_WRITERS.get(out_dir)
-    if writer is None:
-        writer = _TB_WRITERS[out_dir] = SummaryWriter(str(out_dir / TENSORBOARD_DIR))
-    step = int(row.get("env_steps") or 0)
-    for key, value in row.items():
-        if key in ("iteration", "env_steps") or not isinstance(value, (int, float)):
-            continue
-        if isinstance(value, bool) or not math.isfinite(value):
-            continue
-        group = (
-            "eval"
-            if key.startswith("eval_")
-            else ("rsp" if key.startswith("rsp_") else "train")
-        )
-        writer.add_scalar(f"{group}/{key}", value, step)
-    writer.flush()
+    def __init__(self, out_dir: Path, algo, variant, env, seed, beta) -> None:
+        self.out_dir = out_dir
+        self._frame_args = (algo, variant, env, seed, beta)
+        self._tb: Any = None
+
+    def write(
+        self, rows: list[dict[str, Any]], tensorboard_keys: set[str] | None = None
+    ) -> None:
+        """All ``rows`` to the files; the last one (only ``tensorboard_keys`` of
+        it, when given) to TensorBoard."""
+        df = _frame(rows, *self._frame_args)
+        path = self.out_dir / "progress.parquet"
+        with run_folder.guard_write(path):
+            atomic_write_parquet(df, path)
+        path = self.out_dir / "progress.csv"
+        with run_folder.guard_write(path):
+            atomic_write_bytes(path, df.to_csv(index=False).encode())
+        with run_folder.guard_write(self.out_dir / TENSORBOARD_DIR):
+            self._tensorboard(rows[-1], tensorboard_keys)
+
+    def _tensorboard(self, row: dict[str, Any], keys: set[str] | None) -> None:
+        if self._tb is None:
+            from tensorboardX import SummaryWriter
+
+            self._tb = SummaryWriter(str(self.out_dir / TENSORBOARD_DIR))
+        step = int(row.get("env_steps") or 0)
+        for key, value in row.items():
+            if key in ("iteration", "env_steps") or (
+                keys is not None and key not in keys
+            ):
+                continue
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                continue
+            if not math.isfinite(value):
+                continue
+            group = (
+                "eval"
+                if key.startswith("eval_")
+                else ("rsp" if key.startswith("rsp_") else "train")
+            )
+            self._tb.add_scalar(f"{group}/{key}", value, step)
+        self._tb.flush()
+
+    def close(self) -> None:
+        if self._tb is not None:
+            self._tb.close()
 
 
 def _jsonable(value: Any) -> Any:
@@ -543,12 +566,6 @@ def _jsonable(value: Any) -> Any:
     except TypeError:
         return repr(value)
     return value
-
-
-def _close_tensorboard(out_dir: Path | None) -> None:
-    writer = _TB_WRITERS.pop(out_dir, None) if out_dir is not None else None
-    if writer is not None:
-        writer.close()
 
 
 def _rows_before(progress: Path, iteration: int) -> list[dict[str, Any]]:

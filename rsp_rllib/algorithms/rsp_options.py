@@ -56,8 +56,8 @@ def _search_candidates(value: Any) -> list[Any]:
     """The values of a search space that can be checked before any trial runs."""
     if isinstance(value, dict):
         return list(value["grid_search"])
-    out = [getattr(value, "categories", None)]
-    out = list(out[0]) if out[0] is not None else []
+    categories = getattr(value, "categories", None)
+    out = [] if categories is None else list(categories)
     for bound in ("lower", "upper"):
         b = getattr(value, bound, None)
         if b is not None and not (bound == "lower" and b == float("-inf")):

@@ -199,3 +199,13 @@ def test_a_second_sweep_into_one_storage_and_name_is_refused(tmp_path, capsys):
     assert code == 2
     err = capsys.readouterr().err
     assert "in use by another run" in err and ".ablation-smoke.sweep.lock" in err
+
+
+def test_resume_and_overwrite_together_are_refused_before_ray(tmp_path, capsys):
+    from rsp_rllib.cli import main
+
+    code = main([*train_args(tmp_path / "run"), "--resume", "--overwrite"])
+    assert code == 2
+    assert "pass one of them" in capsys.readouterr().err
+    with pytest.raises(RunFolderError, match="pass one of them"):
+        run_folder.check_start(tmp_path, resume=True, overwrite=True)

@@ -62,13 +62,10 @@ class RSPPPOTorchLearner(PPOTorchLearner):
         # The learner owns RSP's preference target (one core, rsp_core): its
         # learner-connector piece computes the target with it.
         core = rsp_core.preference_target_from_config(self.config)
-        pieces = [
-            c
-            for c in getattr(self._learner_connector, "connectors", [])
-            if isinstance(c, PreferenceTargetConnector)
-        ]
-        if core is not None and pieces:
-            for piece in pieces:
+        if core is None:
+            return
+        for piece in getattr(self._learner_connector, "connectors", []):
+            if isinstance(piece, PreferenceTargetConnector):
                 piece.core = core
 
     @override(PPOTorchLearner)
