@@ -68,6 +68,7 @@ from rsp_rllib.constants import (
     PZ_OBSERVATION_KEY,
 )
 from rsp_rllib.envs.env_config import merged_env_config
+from rsp_rllib.envs.vector import ArrayObs, ArrayStep, ArrayVectorEnv
 
 __all__ = [
     "SMAX_DEFAULTS",
@@ -75,6 +76,7 @@ __all__ = [
     "SMAX_SCENARIOS",
     "SMAXMissingError",
     "SMAXParallelEnv",
+    "SMAXVectorEnv",
     "import_jaxmarl",
     "simulator_steps_per_second",
     "smax_factory",
@@ -305,6 +307,71 @@ class _Simulator:
         self._key_fn = jax.random.PRNGKey
         n, L, S, K = self.n_agents, self.obs_dim, self.state_dim, self.n_actions
         self._ends = np.cumsum([n * L, S, n * K, 4, n])
+        self.out_dim = int(self._ends[-1])
+        self._raw_reset, self._raw_step = reset, step
+        self._vector: tuple | None = None
+
+    def vector_functions(self) -> tuple:
+        """Jitted, vmapped ``(reset, step)`` over N envs (built once).
+
+        ``reset(keys [N]) -> (keys, states, outputs [N, D])``; ``step(keys, states,
+        actions int32 [N, n], active bool [N]) -> (keys, states, outputs [N, 2D])``:
+        each active env steps exactly as :attr:`step` does; an env whose episode
+        ended in this step is then reset exactly as :attr:`reset` does with its next
+        key (the key stream of :class:`SMAXParallelEnv`'s ``reset()`` without a
+        seed), and its outputs' second half is the reset's. Inactive envs keep key
+        and state.
+        """
+        if self._vector is not None:
+            return self._vector
+        import jax
+        import jax.numpy as jnp
+
+        reset, step = self._raw_reset, self._raw_step
+        done_at = (
+            self.n_agents * self.obs_dim
+            + self.state_dim
+            + (self.n_agents * self.n_actions)
+        )
+
+        def select(flag: Any, a: Any, b: Any) -> Any:
+            return jax.tree.map(lambda x, y: jnp.where(flag, x, y), a, b)
+
+        def auto_step(key: Any, state: Any, actions: Any, active: Any) -> tuple:
+            key1, state1, out = step(key, state, actions)
+            done = (out[done_at + 1] + out[done_at + 2]) > 0
+            key2, state2, out_reset = reset(key1)
+            key_n = select(done, key2, key1)
+            state_n = select(done, state2, state1)
+            key_n = select(active, key_n, key)
+            state_n = select(active, state_n, state)
+            return key_n, state_n, jnp.concatenate([out, out_reset])
+
+        self._vector = (
+            jax.jit(jax.vmap(reset)),
+            jax.jit(jax.vmap(auto_step)),
+        )
+        return self._vector
+
+    def split_numpy(self, flat: np.ndarray) -> tuple:
+        """Splits outputs ``[M, D]`` (numpy): ``(obs [M, n, L], state [M, S],
+        avail [M, n, K], reward [M], terminated [M], truncated [M], won [M],
+        alive [M, n])``."""
+        obs, state, avail, scalars, alive = (
+            np.ascontiguousarray(part)
+            for part in np.split(flat, self._ends[:-1], axis=1)
+        )
+        m, n = flat.shape[0], self.n_agents
+        return (
+            obs.reshape(m, n, self.obs_dim),
+            state,
+            avail.reshape(m, n, self.n_actions),
+            scalars[:, 0],
+            scalars[:, 1] > 0.5,
+            scalars[:, 2] > 0.5,
+            scalars[:, 3] > 0.5,
+            alive > 0.5,
+        )
 
     def key(self, seed: int) -> Any:
         """Returns ``jax.random.PRNGKey(seed)``."""
@@ -555,6 +622,162 @@ class SMAXParallelEnv(ParallelEnv):
     def close(self) -> None:
         """Drops the episode's JAX state (the compiled simulator stays cached)."""
         self._state = None
+
+
+class SMAXVectorEnv(ArrayVectorEnv):
+    """``N`` SMAX battles stepped by one jitted, vmapped JAX call per step.
+
+    The same battles as ``N`` :class:`SMAXParallelEnv` (env ``i`` seeded with
+    ``seed + i``, as RLlib seeds its sub-envs; a finished battle is reset with the
+    next key of its own stream, as ``reset()`` without a seed does), given the same
+    actions: tested step by step. One call per step does every env's step, the
+    reset of those whose battle ended, and one transfer of all outputs to numpy.
+    Observations are those of :class:`~rsp_rllib.envs.RSPMultiAgentEnv` over a
+    SMAX task (observation, float32 action mask and, unless ``with_state=False``,
+    jaxmarl's world state); infos carry ``INFO_ALIVE_KEY`` and ``INFO_WON_KEY``.
+
+    Args:
+        scenario: A key of :data:`SMAX_SCENARIOS`.
+        num_envs: ``N >= 1``.
+        with_state: Whether observations carry the world state.
+        **settings: The keys of :data:`SMAX_DEFAULTS`.
+
+    Raises:
+        ValueError: On an unknown scenario, a bad setting or ``num_envs < 1``.
+        SMAXMissingError: If jaxmarl is not installed.
+    """
+
+    reports_won = True
+    obs_low, obs_high = -1.0, 1.0
+
+    def __init__(
+        self,
+        scenario: str = "smacv2_5_units",
+        num_envs: int = 16,
+        *,
+        with_state: bool = True,
+        **settings: Any,
+    ) -> None:
+        super().__init__()
+        _check_scenario(scenario)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        merged = merged_env_config(f"smax/{scenario}", settings, SMAX_DEFAULTS)
+        strict = merged.pop("strict_actions")
+        if not isinstance(strict, (bool, np.bool_)):
+            raise ValueError(
+                f"strict_actions={strict!r} is not valid: expected True or False."
+            )
+        config = _check_config(**merged)
+        self.strict_actions = bool(strict)
+        self.scenario = scenario
+        self.task_name = f"smax/{scenario}"
+        self.num_envs = int(num_envs)
+        self._sim = _simulator(scenario, *config)
+        sim = self._sim
+        self.agent_ids = list(sim.agents)
+        self.obs_dim, self.n_actions = sim.obs_dim, sim.n_actions
+        self.with_state = bool(with_state)
+        self.state_dim = sim.state_dim if self.with_state else None
+        self._build_spaces()
+        self._reset_fn, self._step_fn = sim.vector_functions()
+        self._keys: Any = None
+        self._states: Any = None
+        self._avail: np.ndarray | None = None
+        self._cur: ArrayObs | None = None
+
+    @classmethod
+    def from_wrapper_config(
+        cls, wrapper_config: dict[str, Any], num_envs: int
+    ) -> SMAXVectorEnv:
+        """From :class:`~rsp_rllib.envs.RSPMultiAgentEnv`'s config of a smax task."""
+        task = str(wrapper_config["env"])
+        scenario = task.split("/", 1)[1]
+        with_state = wrapper_config.get("with_state", True)
+        if with_state not in (True, False, "auto"):
+            raise ValueError(
+                f"with_state must be True, False or 'auto', got {with_state!r}"
+            )
+        return cls(
+            scenario,
+            num_envs,
+            with_state=bool(with_state),
+            **dict(wrapper_config.get("env_config") or {}),
+        )
+
+    def _arrays(self, flat: np.ndarray) -> tuple[ArrayObs, tuple]:
+        obs, state, avail, reward, term, trunc, won, alive = self._sim.split_numpy(flat)
+        o = ArrayObs(obs, avail, state if self.with_state else None, alive)
+        return o, (reward, term, trunc, won)
+
+    def reset_arrays(self, seed: int | None = None) -> ArrayObs:
+        import jax.numpy as jnp
+
+        sim = self._sim
+        if seed is not None:
+            keys = jnp.stack([sim.key(int(seed) + i) for i in range(self.num_envs)])
+        elif self._keys is None:
+            entropy = np.random.SeedSequence().generate_state(self.num_envs)
+            keys = jnp.stack([sim.key(int(e) & 0x7FFFFFFF) for e in entropy])
+        else:
+            keys = self._keys
+        self._keys, self._states, out = self._reset_fn(keys)
+        o, _ = self._arrays(np.asarray(out))
+        self._cur = o.take(slice(None))
+        self._avail = o.avail
+        return o
+
+    def step_arrays(
+        self, actions: np.ndarray, active: np.ndarray | None = None
+    ) -> ArrayStep:
+        if self._states is None:
+            raise RuntimeError("call reset_arrays() (or reset()) before stepping")
+        acts = np.asarray(actions)
+        N, n = self.num_envs, len(self.agent_ids)
+        if acts.shape != (N, n):
+            raise ValueError(
+                f"actions must have shape [num_envs, n_agents] = {[N, n]}, got "
+                f"{list(acts.shape)}"
+            )
+        act_rows = np.ones(N, bool) if active is None else np.asarray(active, bool)
+        bad = ((acts < 0) | (acts >= self.n_actions)) & act_rows[:, None]
+        if self.strict_actions and not bad.any():
+            taken = np.take_along_axis(
+                self._avail, np.clip(acts, 0, self.n_actions - 1)[..., None], -1
+            )[..., 0]
+            bad = (taken == 0) & act_rows[:, None]
+        if bad.any():
+            i, j = (int(v) for v in np.argwhere(bad)[0])
+            raise ValueError(
+                f"Action {acts[i, j]!r} of agent {self.agent_ids[j]!r} in env {i} is "
+                f"not available in {self.scenario!r}: expected one of "
+                f"{np.flatnonzero(self._avail[i, j]).tolist()} (integers in "
+                f"[0, {self.n_actions}) whose action_mask entry is 1)."
+            )
+        self._keys, self._states, out = self._step_fn(
+            self._keys, self._states, acts.astype(np.int32), act_rows
+        )
+        flat = np.asarray(out)
+        d = self._sim.out_dim
+        o, (reward, term, trunc, won) = self._arrays(flat[:, :d])
+        term &= act_rows
+        trunc &= act_rows
+        done = term | trunc
+        reward = np.where(act_rows, reward, 0.0).astype(np.float32)
+        if not act_rows.all():
+            still = np.flatnonzero(~act_rows)
+            o.put(still, self._cur.take(still))
+        reset = None
+        cur = o.take(slice(None))
+        if done.any():
+            reset, _ = self._arrays(flat[done, d:])
+            cur.put(np.flatnonzero(done), reset)
+        self._cur = cur
+        self._avail = cur.avail
+        team = np.repeat(reward[:, None], n, axis=1)
+        return ArrayStep(o, team, term, trunc, won & act_rows, reset)
 
 
 def smax_factory(scenario: str) -> Callable[[dict[str, Any]], ParallelEnv]:

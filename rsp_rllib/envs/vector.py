@@ -1,0 +1,504 @@
+"""Vectorized multi-agent envs that step N envs as numpy arrays.
+
+An :class:`ArrayVectorEnv` steps ``num_envs`` copies of one task at once: actions go
+in as one int array ``[N, n]`` and observations, masks, the global state, rewards and
+the episode flags come back as arrays (:class:`ArrayObs`, :class:`ArrayStep`), with
+finished envs reset inside the same call (their first observation of the next
+episode comes in :attr:`ArrayStep.reset`). No per-agent dicts are built on this
+path; :class:`~rsp_rllib.env_runners.ArrayEnvRunner` and QMIX's runner sample from
+it directly.
+
+It is also an RLlib ``VectorMultiAgentEnv``: :meth:`ArrayVectorEnv.reset` /
+:meth:`ArrayVectorEnv.step` take and return the per-env lists of per-agent dicts of
+``SyncVectorMultiAgentEnv`` (``autoreset_mode="next_step"``: the call after an
+episode's last step returns the next episode's first observation with zero rewards
+and ignores that env's actions), with the observations of
+:class:`~rsp_rllib.envs.RSPMultiAgentEnv` (``{ACTION_MASK_KEY, OBS_KEY[, STATE_KEY]}``
+per agent), so RLlib's own ``MultiAgentEnvRunner`` can sample from it too.
+
+Implementations:
+
+* :class:`SequentialArrayEnv`: ``N`` :class:`~rsp_rllib.envs.RSPMultiAgentEnv` of
+  any task, stepped one after the other (every agent must act at every step).
+* :class:`rsp_rllib.envs.smax.SMAXVectorEnv`: ``N`` SMAX battles in one jitted,
+  vmapped JAX call per step.
+* :class:`rsp_rllib.envs.football.FootballPoolEnv`: GRF envs in worker processes.
+
+:func:`make_array_env` picks one for a task.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+from ray.rllib.env.multi_agent_env import MultiAgentEnv
+from ray.rllib.env.vector.vector_multi_agent_env import VectorMultiAgentEnv
+
+from rsp_rllib.constants import (
+    ACTION_MASK_KEY,
+    INFO_ALIVE_KEY,
+    INFO_WON_KEY,
+    OBS_KEY,
+    STATE_KEY,
+)
+
+__all__ = [
+    "ArrayObs",
+    "ArrayStep",
+    "ArrayVectorEnv",
+    "SequentialArrayEnv",
+    "make_array_env",
+]
+
+_ALL = "__all__"
+
+
+@dataclasses.dataclass
+class ArrayObs:
+    """What ``M`` envs' agents observe at one timestep.
+
+    Attributes:
+        obs: float32 ``[M, n, L]`` raw observations.
+        avail: float32 ``[M, n, K]`` action masks (1 = available).
+        state: float32 ``[M, S]`` global state, or None for a task without one.
+        alive: bool ``[M, n]``: ``INFO_ALIVE_KEY`` of each agent (all True for tasks
+            that do not report it).
+    """
+
+    obs: np.ndarray
+    avail: np.ndarray
+    state: np.ndarray | None
+    alive: np.ndarray
+
+    def take(self, index: np.ndarray) -> ArrayObs:
+        """The rows ``index`` (copies)."""
+        return ArrayObs(
+            np.array(self.obs[index]),
+            np.array(self.avail[index]),
+            None if self.state is None else np.array(self.state[index]),
+            np.array(self.alive[index]),
+        )
+
+    def put(self, index: np.ndarray, other: ArrayObs) -> None:
+        """Writes ``other``'s rows into the rows ``index`` (in place)."""
+        self.obs[index] = other.obs
+        self.avail[index] = other.avail
+        if self.state is not None:
+            self.state[index] = other.state
+        self.alive[index] = other.alive
+
+
+@dataclasses.dataclass
+class ArrayStep:
+    """One step of ``N`` envs.
+
+    Attributes:
+        obs: The observation after the step (for an env whose episode just ended:
+            its last observation, not the reset one).
+        reward: float32 ``[N, n]``.
+        terminated, truncated: bool ``[N]`` (the episode ended this step).
+        won: bool ``[N]`` (``INFO_WON_KEY``) or None for tasks without it.
+        reset: For the envs ``done = terminated | truncated`` (in index order):
+            their next episode's first observation; None when no env finished.
+        infos: Per env ``{agent: info dict}`` of the step, for envs whose infos
+            carry more than alive / won (None otherwise: the runner builds them
+            from ``alive`` and ``won``).
+        reset_infos: The same for the reset observations (``done`` envs only).
+    """
+
+    obs: ArrayObs
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    won: np.ndarray | None
+    reset: ArrayObs | None
+    infos: list[dict[Any, dict]] | None = None
+    reset_infos: list[dict[Any, dict]] | None = None
+
+    @property
+    def done(self) -> np.ndarray:
+        """bool ``[N]``: the envs whose episode ended this step."""
+        return self.terminated | self.truncated
+
+
+class _SubEnvView(MultiAgentEnv):
+    """What RLlib reads of one sub-env (agents and spaces); it cannot be stepped."""
+
+    def __init__(self, parent: ArrayVectorEnv) -> None:
+        super().__init__()
+        self.possible_agents = list(parent.agent_ids)
+        self.agents = list(parent.agent_ids)
+        self.observation_spaces = dict(parent.single_observation_spaces)
+        self.action_spaces = dict(parent.single_action_spaces)
+        self.observation_space = gymnasium.spaces.Dict(self.observation_spaces)
+        self.action_space = gymnasium.spaces.Dict(self.action_spaces)
+        self.task_name = parent.task_name
+
+    def reset(self, *, seed=None, options=None):
+        raise RuntimeError(
+            "a sub-env of an ArrayVectorEnv is stepped through its parent's "
+            "reset() / step() (or reset_arrays() / step_arrays())"
+        )
+
+    step = reset
+
+
+class ArrayVectorEnv(VectorMultiAgentEnv):
+    """Base of the array-stepped vector envs (see the module docstring).
+
+    Subclasses set the attributes below in ``__init__`` (then call
+    :meth:`_build_spaces`) and implement :meth:`reset_arrays` and
+    :meth:`step_arrays`.
+
+    Attributes:
+        task_name: The registered task.
+        num_envs: ``N``.
+        agent_ids: The agents, in the order of the arrays' agent axis.
+        obs_dim, n_actions, state_dim: ``L``, ``K`` and ``S`` (None: no state).
+        reports_won: Whether the task reports ``INFO_WON_KEY``.
+        envs: ``N`` views with each sub-env's agents and spaces (what RLlib's runner
+            reads); they cannot be stepped.
+    """
+
+    task_name: str
+    agent_ids: list[Any]
+    obs_dim: int
+    n_actions: int
+    state_dim: int | None
+    reports_won: bool = False
+    obs_low: float = -np.inf
+    obs_high: float = np.inf
+
+    def _build_spaces(self) -> None:
+        spaces: dict[str, gymnasium.Space] = {
+            ACTION_MASK_KEY: gymnasium.spaces.Box(
+                0.0, 1.0, (self.n_actions,), np.float32
+            ),
+            OBS_KEY: gymnasium.spaces.Box(
+                self.obs_low, self.obs_high, (self.obs_dim,), np.float32
+            ),
+        }
+        if self.state_dim is not None:
+            spaces[STATE_KEY] = gymnasium.spaces.Box(
+                -np.inf, np.inf, (self.state_dim,), np.float32
+            )
+        space = gymnasium.spaces.Dict(spaces)
+        self.single_observation_spaces = dict.fromkeys(self.agent_ids, space)
+        self.single_action_spaces = {
+            a: gymnasium.spaces.Discrete(self.n_actions) for a in self.agent_ids
+        }
+        self.single_observation_space = gymnasium.spaces.Dict(
+            self.single_observation_spaces
+        )
+        self.single_action_space = gymnasium.spaces.Dict(self.single_action_spaces)
+        self.observation_space = self.single_observation_space
+        self.action_space = self.single_action_space
+        self.envs = [_SubEnvView(self) for _ in range(self.num_envs)]
+        self._autoreset: np.ndarray = np.zeros(self.num_envs, bool)
+        self._pending: ArrayObs | None = None
+
+    # -- the array API -------------------------------------------------------------
+    def reset_arrays(self, seed: int | None = None) -> ArrayObs:
+        """Resets every env; env i's key / seed stream starts from ``seed + i``.
+
+        ``seed=None`` continues each env's stream (fresh random streams the first
+        time).
+        """
+        raise NotImplementedError
+
+    def step_arrays(
+        self, actions: np.ndarray, active: np.ndarray | None = None
+    ) -> ArrayStep:
+        """Steps the envs with int ``actions [N, n]``; finished envs auto-reset.
+
+        Args:
+            actions: One action per env and agent.
+            active: bool ``[N]``: step only these envs (default: all). An inactive
+                env keeps its state; its rows of the result repeat its current
+                observation with zero reward and no episode end.
+        """
+        raise NotImplementedError
+
+    def reset_infos(self) -> list[dict[Any, dict]] | None:
+        """Per env ``{agent: info}`` of the last :meth:`reset_arrays` (None: the
+        runner builds alive / won infos)."""
+        return None
+
+    # -- RLlib's dict API (SyncVectorMultiAgentEnv, autoreset "next_step") --------
+    def _dicts(self, o: ArrayObs, i: int) -> dict[Any, dict[str, np.ndarray]]:
+        state = None if o.state is None else o.state[i]
+        out = {}
+        for j, aid in enumerate(self.agent_ids):
+            d = {ACTION_MASK_KEY: o.avail[i, j], OBS_KEY: o.obs[i, j]}
+            if state is not None:
+                d[STATE_KEY] = state
+            out[aid] = d
+        return out
+
+    def _infos(self, o: ArrayObs, i: int, won: bool | None) -> dict[Any, dict]:
+        out = {}
+        for j, aid in enumerate(self.agent_ids):
+            info = {INFO_ALIVE_KEY: bool(o.alive[i, j])}
+            if won is not None:
+                info[INFO_WON_KEY] = won
+            out[aid] = info
+        return out
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """RLlib's vector reset: ``([obs dict per env], [infos dict per env])``."""
+        super().reset(seed=seed, options=options)
+        o = self.reset_arrays(seed)
+        self._autoreset[:] = False
+        self._pending = None
+        given = self.reset_infos()
+        won = False if self.reports_won else None
+        infos = [
+            given[i] if given is not None else self._infos(o, i, won)
+            for i in range(self.num_envs)
+        ]
+        return [self._dicts(o, i) for i in range(self.num_envs)], infos
+
+    def step(self, actions: Sequence[dict[Any, Any]]):
+        """RLlib's vector step over per-env action dicts (``"next_step"`` autoreset).
+
+        Returns:
+            Per-env lists of observation, reward, terminated, truncated and info
+            dicts (``"__all__"`` in the flags).
+        """
+        if len(actions) != self.num_envs:
+            raise ValueError(
+                f"step() needs one action dict per env ({self.num_envs}), got "
+                f"{len(actions)}"
+            )
+        acts = np.zeros((self.num_envs, len(self.agent_ids)), np.int64)
+        for i, a in enumerate(actions):
+            if self._autoreset[i]:
+                continue
+            missing = [aid for aid in self.agent_ids if aid not in a]
+            if missing:
+                raise ValueError(
+                    f"{type(self).__name__}: env {i} got no action for agents "
+                    f"{missing} (every agent acts at every step)"
+                )
+            acts[i] = [a[aid] for aid in self.agent_ids]
+        # Envs waiting for their "next step" reset were reset inside the previous
+        # call already; they step nothing now (their actions are ignored).
+        pending = self._pending
+        waiting = self._autoreset.copy()
+        res = self.step_arrays(acts, ~waiting) if not waiting.all() else None
+        obs_l, rew_l, term_l, trunc_l, info_l = [], [], [], [], []
+        zero = dict.fromkeys(self.agent_ids, 0.0)
+        not_done = {**dict.fromkeys(self.agent_ids, False), _ALL: False}
+        won0 = False if self.reports_won else None
+        w = 0
+        for i in range(self.num_envs):
+            if waiting[i]:
+                obs_l.append(self._dicts(pending, w))
+                info_l.append(self._infos(pending, w, won0))
+                rew_l.append(dict(zero))
+                term_l.append(dict(not_done))
+                trunc_l.append(dict(not_done))
+                w += 1
+                continue
+            won = None if res.won is None else bool(res.won[i])
+            obs_l.append(self._dicts(res.obs, i))
+            info_l.append(
+                res.infos[i] if res.infos is not None else self._infos(res.obs, i, won)
+            )
+            rew_l.append(
+                {aid: float(res.reward[i, j]) for j, aid in enumerate(self.agent_ids)}
+            )
+            te, tr = bool(res.terminated[i]), bool(res.truncated[i])
+            term_l.append({**dict.fromkeys(self.agent_ids, te), _ALL: te})
+            trunc_l.append({**dict.fromkeys(self.agent_ids, tr), _ALL: tr})
+        # Keep this step's resets for the next call; envs that were waiting and not
+        # stepped now are no longer waiting.
+        if res is not None and res.reset is not None:
+            self._pending = res.reset
+            self._autoreset = res.done & ~waiting
+        else:
+            self._pending = None
+            self._autoreset[:] = False
+        return obs_l, rew_l, term_l, trunc_l, info_l
+
+
+class SequentialArrayEnv(ArrayVectorEnv):
+    """``N`` :class:`~rsp_rllib.envs.RSPMultiAgentEnv` stepped one after the other.
+
+    Works for every registered task and import path whose agents all act at every
+    step of an episode (a ValueError names the env, step and agents otherwise).
+    Rewards of agents without one are 0. Infos are the envs' own.
+
+    Args:
+        wrapper_config: :class:`~rsp_rllib.envs.RSPMultiAgentEnv`'s config
+            (``{"env": task, "env_config": ..., "with_state": ...}``).
+        num_envs: ``N >= 1``.
+    """
+
+    def __init__(self, wrapper_config: dict[str, Any], num_envs: int) -> None:
+        from rsp_rllib.envs.wrappers import RSPMultiAgentEnv
+
+        super().__init__()
+        _check_num_envs(num_envs)
+        self.num_envs = int(num_envs)
+        self.sub_envs = [
+            RSPMultiAgentEnv(dict(wrapper_config)) for _ in range(num_envs)
+        ]
+        first = self.sub_envs[0]
+        self.task_name = first.task_name
+        self.agent_ids = list(first.possible_agents)
+        space = first.observation_spaces[self.agent_ids[0]]
+        self.obs_dim = int(np.prod(space[OBS_KEY].shape))
+        self.n_actions = int(first.n_actions)
+        self.state_dim = (
+            int(np.prod(space[STATE_KEY].shape)) if STATE_KEY in space.spaces else None
+        )
+        if len(set(first.n_actions_per_agent.values())) != 1:
+            raise ValueError(
+                f"{type(self).__name__} needs one action-space size for all agents; "
+                f"{self.task_name!r} has {first.n_actions_per_agent}"
+            )
+        self._build_spaces()
+        n = len(self.agent_ids)
+        self._obs = ArrayObs(
+            np.zeros((num_envs, n, self.obs_dim), np.float32),
+            np.ones((num_envs, n, self.n_actions), np.float32),
+            None
+            if self.state_dim is None
+            else np.zeros((num_envs, self.state_dim), np.float32),
+            np.ones((num_envs, n), bool),
+        )
+        self._steps = np.zeros(num_envs, np.int64)
+        self._reset_infos: list[dict] | None = None
+
+    def _write(self, o: ArrayObs, row: int, i: int, obs: dict, where: str) -> None:
+        if len(obs) != len(self.agent_ids):
+            missing = [a for a in self.agent_ids if a not in obs]
+            raise ValueError(
+                f"{type(self).__name__}: {self.task_name!r} env {i} gave no "
+                f"observation to agents {missing} {where}; the array path needs "
+                "every agent to observe and act at every step (use RLlib's "
+                "MultiAgentEnvRunner, env_runner_cls=BatchedMetricsEnvRunner, for "
+                "tasks whose agents come and go)"
+            )
+        for j, aid in enumerate(self.agent_ids):
+            d = obs[aid]
+            o.obs[row, j] = d[OBS_KEY]
+            o.avail[row, j] = d[ACTION_MASK_KEY]
+        if o.state is not None:
+            o.state[row] = obs[self.agent_ids[0]][STATE_KEY]
+
+    @staticmethod
+    def _alive(infos: dict) -> list[bool]:
+        return [bool(info.get(INFO_ALIVE_KEY, True)) for info in infos.values()]
+
+    def reset_arrays(self, seed: int | None = None) -> ArrayObs:
+        infos_l = []
+        for i, env in enumerate(self.sub_envs):
+            obs, infos = env.reset(seed=None if seed is None else seed + i)
+            self._write(self._obs, i, i, obs, "at reset")
+            self._obs.alive[i] = [
+                bool(infos.get(a, {}).get(INFO_ALIVE_KEY, True)) for a in self.agent_ids
+            ]
+            infos_l.append(infos)
+        self._steps[:] = 0
+        self._reset_infos = infos_l
+        return self._obs.take(slice(None))
+
+    def reset_infos(self) -> list[dict[Any, dict]] | None:
+        return self._reset_infos
+
+    def step_arrays(
+        self, actions: np.ndarray, active: np.ndarray | None = None
+    ) -> ArrayStep:
+        N, n = self.num_envs, len(self.agent_ids)
+        out = self._obs.take(slice(None))
+        reward = np.zeros((N, n), np.float32)
+        term = np.zeros(N, bool)
+        trunc = np.zeros(N, bool)
+        infos_l: list[dict] = []
+        resets: list[tuple[int, dict, dict]] = []
+        acts = np.asarray(actions).tolist()
+        for i, env in enumerate(self.sub_envs):
+            if active is not None and not active[i]:
+                infos_l.append({a: {} for a in self.agent_ids})
+                continue
+            obs, rew, te, tr, infos = env.step(
+                dict(zip(self.agent_ids, acts[i], strict=True))
+            )
+            self._steps[i] += 1
+            te_all, tr_all = bool(te.get(_ALL, False)), bool(tr.get(_ALL, False))
+            if not (te_all or tr_all):
+                self._write(out, i, i, obs, f"at step {self._steps[i]}")
+            elif obs:
+                # The last observation of an episode may omit finished agents: keep
+                # their previous one (it is not acted on).
+                for j, aid in enumerate(self.agent_ids):
+                    if aid in obs:
+                        out.obs[i, j] = obs[aid][OBS_KEY]
+                        out.avail[i, j] = obs[aid][ACTION_MASK_KEY]
+                if out.state is not None:
+                    out.state[i] = next(iter(obs.values()))[STATE_KEY]
+            out.alive[i] = [
+                bool(infos.get(a, {}).get(INFO_ALIVE_KEY, True)) for a in self.agent_ids
+            ]
+            reward[i] = [rew.get(a, 0.0) for a in self.agent_ids]
+            term[i], trunc[i] = te_all, tr_all and not te_all
+            infos_l.append(infos)
+            if te_all or tr_all:
+                obs0, infos0 = env.reset()
+                self._steps[i] = 0
+                resets.append((i, obs0, infos0))
+        reset = None
+        reset_infos = None
+        if resets:
+            idx = np.array([r[0] for r in resets])
+            reset = self._obs.take(idx)
+            for row, (i, obs0, infos0) in enumerate(resets):
+                self._write(reset, row, i, obs0, "at reset")
+                reset.alive[row] = [
+                    bool(infos0.get(a, {}).get(INFO_ALIVE_KEY, True))
+                    for a in self.agent_ids
+                ]
+            reset_infos = [r[2] for r in resets]
+        self._obs = out.take(slice(None))
+        if reset is not None:
+            self._obs.put(np.flatnonzero(term | trunc), reset)
+        won = None
+        return ArrayStep(out, reward, term, trunc, won, reset, infos_l, reset_infos)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for env in self.sub_envs:
+            env.close()
+
+
+def _check_num_envs(num_envs: Any) -> None:
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+
+
+def make_array_env(wrapper_config: dict[str, Any], num_envs: int) -> ArrayVectorEnv:
+    """The fastest :class:`ArrayVectorEnv` for a task.
+
+    ``smax/*`` tasks: :class:`~rsp_rllib.envs.smax.SMAXVectorEnv` (one JAX call per
+    step); every other task: :class:`SequentialArrayEnv`.
+
+    Args:
+        wrapper_config: :class:`~rsp_rllib.envs.RSPMultiAgentEnv`'s config.
+        num_envs: ``N >= 1`` (``num_envs_per_env_runner``).
+    """
+    _check_num_envs(num_envs)
+    from rsp_rllib.envs.registry import resolve_env
+
+    task, _ = resolve_env(wrapper_config["env"])
+    if task.startswith("smax/"):
+        from rsp_rllib.envs.smax import SMAXVectorEnv
+
+        return SMAXVectorEnv.from_wrapper_config(wrapper_config, num_envs)
+    return SequentialArrayEnv(wrapper_config, num_envs)
