@@ -33,6 +33,12 @@ class MARLConfigMixin:
         #: thresholds): None = only inside a Ray actor, True / False = always /
         #: never (``rsp_rllib.algorithms.allocator.tune_process``).
         self.tune_process: bool | None = None
+        #: Sample through the array-stepped vector envs (``rsp_rllib.envs.vector``):
+        #: MAPPO's ``ArrayEnvRunner`` builds its episodes in bulk for every task, and
+        #: both MAPPO and QMIX step the ``smax/*`` tasks as one JAX call for all
+        #: envs. False: RLlib's own loop and ``SyncVectorMultiAgentEnv`` (sub-envs
+        #: one by one; needed for user env-to-module / module-to-env connectors).
+        self.array_env: bool = True
         self.multi_agent(policies={C.SHARED_MODULE_ID}, policy_mapping_fn=map_to_shared)
 
     #: Whether the env wrapper must provide the global state (centralized critic,

@@ -25,8 +25,17 @@ Differences from the parent (documented, tested):
   either pipeline is refused with a clear error;
 * only ``on_episode_end`` callbacks are made (with ``prev_episode_chunks``), once
   per finished episode;
+* ``sample(num_episodes=k)`` starts exactly k episodes (an env idles once k have
+  started) and returns them all; RLlib's runner steps every env until k have
+  finished and returns those, which favours short episodes;
 * every agent acts at every step (the envs raise otherwise); all agents map to one
   module.
+
+As from RLlib's runner, a finished episode is marked terminated for every agent even
+when it ended at a time limit (and then also truncated): RLlib 2.60's
+``MultiAgentEpisode`` does this whenever all agents are done at the same step, so
+PPO's value targets do not bootstrap at time limits (MAPPO's own code does the same
+unless ``use_proper_time_limits``).
 
 Everything else (module, weights, state and checkpoints, metrics, episode return
 and length statistics) is RLlib's. ``MAPPOConfig`` uses this runner for the
@@ -60,6 +69,7 @@ from ray.rllib.utils.metrics import (
 )
 
 from rsp_rllib import constants as C
+from rsp_rllib.env_runners.batched_metrics import BatchedMetricsEnvRunner
 from rsp_rllib.envs.vector import ArrayObs, ArrayStep, ArrayVectorEnv, make_array_env
 from rsp_rllib.nn.action_selection import random_available
 
@@ -88,7 +98,7 @@ class _Episode:
         self.alive = np.ones((cap + 1, n), bool)
         self.won = np.zeros(cap + 1, bool)
         self.actions = np.zeros((cap, n), np.int64)
-        self.rewards = np.zeros((cap, n), np.float32)
+        self.rewards = np.zeros((cap, n), np.float64)
         self.logp = np.zeros((cap, n), np.float32)
         self.dist = np.zeros((cap, n, K), np.float32)
         self.seq_no = np.zeros(cap, np.int64)
@@ -133,12 +143,18 @@ class _Episode:
         self.won[t] = won
 
 
-class ArrayEnvRunner(MultiAgentEnvRunner):
-    """Samples an array-stepped vector env in bulk (see the module docstring)."""
+class ArrayEnvRunner(BatchedMetricsEnvRunner):
+    """Samples an array-stepped vector env in bulk (see the module docstring).
+
+    With ``config.array_env = False`` it is :class:`BatchedMetricsEnvRunner`
+    (RLlib's loop over RLlib's vector env).
+    """
 
     @override(MultiAgentEnvRunner)
     def __init__(self, config: Any, **kwargs: Any) -> None:
-        _check_config(config)
+        self._use_arrays = bool(getattr(config, "array_env", True))
+        if self._use_arrays:
+            _check_config(config)
         super().__init__(config=config, **kwargs)
         self._episodes: list[_Episode] | None = None
         self._explore_mode: bool | None = None
@@ -147,6 +163,9 @@ class ArrayEnvRunner(MultiAgentEnvRunner):
     # -- env ------------------------------------------------------------------------
     @override(MultiAgentEnvRunner)
     def make_env(self) -> None:
+        if not self._use_arrays:
+            super().make_env()
+            return
         if self.env is not None:
             try:
                 self.env.close()
@@ -172,7 +191,7 @@ class ArrayEnvRunner(MultiAgentEnvRunner):
 
     def _setup_layout(self) -> None:
         env = self.env
-        if env is None:
+        if env is None or not self._use_arrays:
             return
         self._agent_ids = list(env.agent_ids)
         n, num = len(self._agent_ids), env.num_envs
@@ -271,8 +290,15 @@ class ArrayEnvRunner(MultiAgentEnvRunner):
         )
         return episode.to_numpy() if self.config.episodes_to_numpy else episode
 
-    def _finish(self, i: int, ep: _Episode, terminated: bool) -> MultiAgentEpisode:
-        episode = self._chunk(ep, ep.t, terminated, not terminated)
+    def _finish(
+        self, i: int, ep: _Episode, terminated: bool, truncated: bool
+    ) -> MultiAgentEpisode:
+        # RLlib's runner builds episodes step by step, and its MultiAgentEpisode
+        # marks every agent terminated once all agents are done at the same step,
+        # truncation included (so PPO does not bootstrap at a time limit). The same
+        # episodes here: terminated, and truncated when the env says so.
+        del terminated
+        episode = self._chunk(ep, ep.t, True, truncated)
         make_callback(
             "on_episode_end",
             callbacks_objects=self._callbacks,
@@ -317,11 +343,14 @@ class ArrayEnvRunner(MultiAgentEnvRunner):
         }
         if o.state is not None:
             obs[C.STATE_KEY] = torch.from_numpy(o.state).repeat_interleave(n, 0)
-        if self._recurrent:
-            obs = {k: v[:, None] for k, v in obs.items()}
         batch = {Columns.OBS: obs, C.AGENT_INDEX: self._agent_index}
         if self._recurrent:
-            batch[Columns.STATE_IN] = self._h
+            # A time rank of 1, as RLlib's AddTimeDimToBatchAndZeroPad adds it.
+            batch = {
+                Columns.OBS: {k: v[:, None] for k, v in obs.items()},
+                C.AGENT_INDEX: self._agent_index[:, None],
+                Columns.STATE_IN: self._h,
+            }
         device = self._device
         if device is not None and torch.device(device).type != "cpu":
             batch = _to_device(batch, device)
@@ -378,6 +407,14 @@ class ArrayEnvRunner(MultiAgentEnvRunner):
         random_actions: bool = False,
         force_reset: bool = False,
     ) -> list[MultiAgentEpisode]:
+        if not self._use_arrays:
+            return super()._sample(
+                num_timesteps=num_timesteps,
+                num_episodes=num_episodes,
+                explore=explore,
+                random_actions=random_actions,
+                force_reset=force_reset,
+            )
         by_episodes = num_episodes is not None
         if (
             by_episodes
@@ -405,7 +442,7 @@ class ArrayEnvRunner(MultiAgentEnvRunner):
         ):
             actions, logp, dist, state_out = self._act(explore, random_actions, env_ts)
             try:
-                res = env.step_arrays(actions, None if active.all() else active)
+                res = self.env.step_arrays(actions, None if active.all() else active)
             except Exception as err:  # noqa: BLE001 - any env error
                 self._on_env_step_failure(err, explore)
                 active[:] = True
@@ -442,7 +479,11 @@ class ArrayEnvRunner(MultiAgentEnvRunner):
                     )
                 env_ts += 1
                 if done[i]:
-                    done_episodes.append(self._finish(i, ep, bool(res.terminated[i])))
+                    done_episodes.append(
+                        self._finish(
+                            i, ep, bool(res.terminated[i]), bool(res.truncated[i])
+                        )
+                    )
                     row = int(reset_rows[i])
                     reset_info = (
                         None if res.reset_infos is None else res.reset_infos[row]
@@ -523,8 +564,9 @@ def log_sampled_counts(
         reduce="lifetime_sum",
         with_throughput=True,
     )
-    log(NUM_EPISODES, episodes, reduce="sum")
-    log(NUM_EPISODES_LIFETIME, episodes, reduce="lifetime_sum")
+    if episodes:
+        log(NUM_EPISODES, episodes, reduce="sum")
+        log(NUM_EPISODES_LIFETIME, episodes, reduce="lifetime_sum")
     for aid in agent_ids:
         log((NUM_AGENT_STEPS_SAMPLED, str(aid)), env_ts, reduce="sum")
         log((NUM_AGENT_STEPS_SAMPLED_LIFETIME, str(aid)), env_ts, reduce="lifetime_sum")
@@ -550,8 +592,8 @@ def _check_config(config: Any) -> None:
             "ArrayEnvRunner builds the module input and samples the actions itself, "
             "so it cannot run env-to-module / module-to-env connectors; this config "
             f"has env_to_module_connector={user_e2m!r}, module_to_env_connector="
-            f"{user_m2e!r}. Use env_runners(env_runner_cls=BatchedMetricsEnvRunner) "
-            "to run them."
+            f"{user_m2e!r}. Set config.array_env = False (RLlib's sampling loop) to "
+            "run them."
         )
     if set(config.policies) != {C.SHARED_MODULE_ID}:
         raise ValueError(

@@ -687,6 +687,9 @@ class SMAXVectorEnv(ArrayVectorEnv):
         self._states: Any = None
         self._avail: np.ndarray | None = None
         self._cur: ArrayObs | None = None
+        #: Envs whose battle ended in their last step (reset inside it, not
+        #: stepped since).
+        self._fresh = np.zeros(self.num_envs, bool)
 
     @classmethod
     def from_wrapper_config(
@@ -723,8 +726,28 @@ class SMAXVectorEnv(ArrayVectorEnv):
             keys = jnp.stack([sim.key(int(e) & 0x7FFFFFFF) for e in entropy])
         else:
             keys = self._keys
-        self._keys, self._states, out = self._reset_fn(keys)
+        fresh = self._fresh if seed is None and self._states is not None else None
+        new_keys, new_states, out = self._reset_fn(keys)
         o, _ = self._arrays(np.asarray(out))
+        if fresh is not None and fresh.any():
+            # An env whose battle ended in its last step was reset then already
+            # (with the next key of its stream, as SMAXParallelEnv.reset() would
+            # do now): keep that battle instead of drawing another one.
+            import jax
+            import jax.numpy as jnp
+
+            keep = jnp.asarray(fresh)
+
+            def pick(old: Any, new: Any) -> Any:
+                mask = keep.reshape((-1,) + (1,) * (new.ndim - 1))
+                return jnp.where(mask, old, new)
+
+            new_keys = pick(self._keys, new_keys)
+            new_states = jax.tree.map(pick, self._states, new_states)
+            idx = np.flatnonzero(fresh)
+            o.put(idx, self._cur.take(idx))
+        self._keys, self._states = new_keys, new_states
+        self._fresh = np.zeros(self.num_envs, bool)
         self._cur = o.take(slice(None))
         self._avail = o.avail
         return o
@@ -751,8 +774,8 @@ class SMAXVectorEnv(ArrayVectorEnv):
         if bad.any():
             i, j = (int(v) for v in np.argwhere(bad)[0])
             raise ValueError(
-                f"Action {acts[i, j]!r} of agent {self.agent_ids[j]!r} in env {i} is "
-                f"not available in {self.scenario!r}: expected one of "
+                f"Action {int(acts[i, j])} of agent {self.agent_ids[j]!r} in env {i} "
+                f"is not available in {self.scenario!r}: expected one of "
                 f"{np.flatnonzero(self._avail[i, j]).tolist()} (integers in "
                 f"[0, {self.n_actions}) whose action_mask entry is 1)."
             )
@@ -769,6 +792,7 @@ class SMAXVectorEnv(ArrayVectorEnv):
         if not act_rows.all():
             still = np.flatnonzero(~act_rows)
             o.put(still, self._cur.take(still))
+        self._fresh = np.where(act_rows, done, self._fresh)
         reset = None
         cur = o.take(slice(None))
         if done.any():

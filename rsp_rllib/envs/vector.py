@@ -99,7 +99,7 @@ class ArrayStep:
     Attributes:
         obs: The observation after the step (for an env whose episode just ended:
             its last observation, not the reset one).
-        reward: float32 ``[N, n]``.
+        reward: ``[N, n]`` (float64 where the env gives Python floats).
         terminated, truncated: bool ``[N]`` (the episode ended this step).
         won: bool ``[N]`` (``INFO_WON_KEY``) or None for tasks without it.
         reset: For the envs ``done = terminated | truncated`` (in index order):
@@ -382,8 +382,8 @@ class SequentialArrayEnv(ArrayVectorEnv):
                 f"{type(self).__name__}: {self.task_name!r} env {i} gave no "
                 f"observation to agents {missing} {where}; the array path needs "
                 "every agent to observe and act at every step (use RLlib's "
-                "MultiAgentEnvRunner, env_runner_cls=BatchedMetricsEnvRunner, for "
-                "tasks whose agents come and go)"
+                "loop, config.array_env = False, for tasks whose agents come and "
+                "go)"
             )
         for j, aid in enumerate(self.agent_ids):
             d = obs[aid]
@@ -417,7 +417,7 @@ class SequentialArrayEnv(ArrayVectorEnv):
     ) -> ArrayStep:
         N, n = self.num_envs, len(self.agent_ids)
         out = self._obs.take(slice(None))
-        reward = np.zeros((N, n), np.float32)
+        reward = np.zeros((N, n), np.float64)
         term = np.zeros(N, bool)
         trunc = np.zeros(N, bool)
         infos_l: list[dict] = []
@@ -433,6 +433,15 @@ class SequentialArrayEnv(ArrayVectorEnv):
             self._steps[i] += 1
             te_all, tr_all = bool(te.get(_ALL, False)), bool(tr.get(_ALL, False))
             if not (te_all or tr_all):
+                left = [a for a in self.agent_ids if te.get(a) or tr.get(a)]
+                if left:
+                    raise ValueError(
+                        f"{type(self).__name__}: agents {left} of {self.task_name!r} "
+                        f"env {i} finished at step {self._steps[i]} before the "
+                        "episode ended; the array path needs every agent to observe "
+                        "and act at every step (set config.array_env = False for "
+                        "RLlib's loop, which handles agents that come and go)"
+                    )
                 self._write(out, i, i, obs, f"at step {self._steps[i]}")
             elif obs:
                 # The last observation of an episode may omit finished agents: keep
@@ -447,7 +456,7 @@ class SequentialArrayEnv(ArrayVectorEnv):
                 bool(infos.get(a, {}).get(INFO_ALIVE_KEY, True)) for a in self.agent_ids
             ]
             reward[i] = [rew.get(a, 0.0) for a in self.agent_ids]
-            term[i], trunc[i] = te_all, tr_all and not te_all
+            term[i], trunc[i] = te_all, tr_all
             infos_l.append(infos)
             if te_all or tr_all:
                 obs0, infos0 = env.reset()
@@ -472,7 +481,7 @@ class SequentialArrayEnv(ArrayVectorEnv):
         return ArrayStep(out, reward, term, trunc, won, reset, infos_l, reset_infos)
 
     def close_extras(self, **kwargs: Any) -> None:
-        for env in self.sub_envs:
+        for env in getattr(self, "sub_envs", []):
             env.close()
 
 

@@ -53,5 +53,6 @@ def test_same_counters_as_rllibs_runner(how):
         theirs.stop()
 
 
-def test_mappo_uses_it_by_default():
-    assert MAPPOConfig().env_runner_cls is BatchedMetricsEnvRunner
+def test_mappo_uses_a_subclass_of_it_by_default():
+    # ArrayEnvRunner; with config.array_env = False it is this runner.
+    assert issubclass(MAPPOConfig().env_runner_cls, BatchedMetricsEnvRunner)

@@ -20,7 +20,7 @@ from rsp_rllib.algorithms.allocator import tune_process
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
 from rsp_rllib.algorithms.wiring import LearnerFactory
 from rsp_rllib.callbacks import RSPMetricsCallback
-from rsp_rllib.env_runners import BatchedMetricsEnvRunner
+from rsp_rllib.env_runners import ArrayEnvRunner
 from rsp_rllib.rl_modules import (
     IndividualPolicyModule,
     RSPPolicyModule,
@@ -38,7 +38,7 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
     RLlib's single-agent PPO defaults: lr 5e-4, gamma 0.99, GAE lambda 0.95, clip
     0.2, 5 epochs, 2 minibatches, entropy 0.01, no KL term, grad clip 10, 64x64 tanh
     networks, a centralized critic on the global state, 16 vectorized envs per
-    runner (measured fastest here with 0 remote runners).
+    runner, sampled by :class:`~rsp_rllib.env_runners.ArrayEnvRunner`.
 
     Example:
         >>> config = (
@@ -65,8 +65,9 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         self.num_env_runners = 0
         self.num_envs_per_env_runner = 16
         self.rollout_fragment_length = 25
-        # RLlib's sampling loop with its per-step counters logged once per sample.
-        self.env_runner_cls = BatchedMetricsEnvRunner
+        # Samples the array-stepped vector envs and builds the episodes in bulk
+        # (``array_env = False``: RLlib's loop, counters logged once per sample).
+        self.env_runner_cls = ArrayEnvRunner
         self.callbacks(RSPMetricsCallback)
         self._init_marl()
         # MARL settings (set through the builder methods below).

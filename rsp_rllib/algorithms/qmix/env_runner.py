@@ -52,6 +52,7 @@ from ray.rllib.utils.metrics import (
 
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.qmix.replay import JointEpisode
+from rsp_rllib.envs.vector import ArrayObs, ArrayVectorEnv, make_array_env
 from rsp_rllib.metrics import alive_from_infos
 from rsp_rllib.nn.action_selection import random_available
 
@@ -136,8 +137,39 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         self._steps_since_sync = 0
         self._setup_layout()
 
+    @override(MultiAgentEnvRunner)
+    def make_env(self) -> None:
+        """SMAX tasks: one :class:`~rsp_rllib.envs.smax.SMAXVectorEnv` (all envs in
+        one JAX call per step); other tasks: RLlib's vector env."""
+        if not _array_task(self.config):
+            super().make_env()
+            return
+        if self.env is not None:
+            try:
+                self.env.close()
+            except Exception as err:  # noqa: BLE001 - closing is best effort
+                logger.warning("closing the previous env failed: %r", err)
+            self.env = None
+        self.env = make_array_env(
+            dict(self.config.env_config or {}), self.config.num_envs_per_env_runner
+        )
+        self.num_envs = self.env.num_envs
+        self._needs_initial_reset = True
+        make_callback(
+            "on_environment_created",
+            callbacks_objects=self._callbacks,
+            callbacks_functions=self.config.callbacks_on_environment_created,
+            kwargs=dict(
+                env_runner=self,
+                metrics_logger=self.metrics,
+                env=self.env,
+                env_context=self.config.env_config,
+            ),
+        )
+
     def _setup_layout(self) -> None:
         self._envs = [] if self.env is None else list(self.env.envs)
+        self._array = isinstance(self.env, ArrayVectorEnv)
         if not self._envs:
             return
         first = self._envs[0].unwrapped
@@ -206,6 +238,36 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         self._cur_obs[i] = ro.obs[where]
         self._cur_avail[i] = ro.avail[where]
 
+    def _write_array_obs(self, i: int, o: ArrayObs, row: int, where: int) -> None:
+        """Writes row ``row`` of array observations into env i's rollout."""
+        ro = self._rollouts[i]
+        ro.obs[where] = o.obs[row]
+        ro.avail[where] = o.avail[row]
+        if ro.state is not None:
+            ro.state[where] = o.state[row]
+        self._cur_obs[i] = ro.obs[where]
+        self._cur_avail[i] = ro.avail[where]
+
+    def _array_infos(self, o: ArrayObs, row: int, won: bool) -> dict:
+        info_won = won if self.env.reports_won else None
+        out = {}
+        for j, aid in enumerate(self._agent_ids):
+            info = {C.INFO_ALIVE_KEY: bool(o.alive[row, j])}
+            if info_won is not None:
+                info[C.INFO_WON_KEY] = info_won
+            out[aid] = info
+        return out
+
+    def _start_array_episode(self, i: int, o: ArrayObs, row: int, infos: Any) -> None:
+        ro = self._rollouts[i]
+        ro.t = 0
+        ro.infos = [infos if infos is not None else self._array_infos(o, row, False)]
+        self._write_array_obs(i, o, row, 0)
+        self._last_actions[i] = -1
+        n = len(self._agent_ids)
+        for h in self._h.values():
+            h[i * n : (i + 1) * n] = 0.0
+
     def _reset_env(self, i: int, seed: int | None) -> None:
         obs, infos = self._envs[i].reset(seed=seed)
         ro = self._rollouts[i]
@@ -234,8 +296,14 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         else:
             self._h = {}
         seed = self._seed if self._needs_initial_reset else None
-        for i in range(num):
-            self._reset_env(i, None if seed is None else seed + i)
+        if self._array:
+            o = self.env.reset_arrays(seed)
+            infos = self.env.reset_infos()
+            for i in range(num):
+                self._start_array_episode(i, o, i, None if infos is None else infos[i])
+        else:
+            for i in range(num):
+                self._reset_env(i, None if seed is None else seed + i)
         self._needs_initial_reset = False
         self._rollout_explore = explore
 
@@ -368,7 +436,17 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
             started = int(active.sum())
         done_episodes: list[JointEpisode] = []
         env_ts = 0
-        while (
+        if self._array:
+            env_ts = self._array_loop(
+                explore,
+                random_actions,
+                num_episodes,
+                num_timesteps,
+                active,
+                started,
+                done_episodes,
+            )
+        while not self._array and (
             (len(done_episodes) < num_episodes)
             if by_episodes
             else (env_ts < num_timesteps)
@@ -415,6 +493,71 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         self._steps_since_sync += env_ts
         self._log_sample_metrics(env_ts, len(done_episodes))
         return done_episodes
+
+    def _array_loop(
+        self,
+        explore: bool,
+        random_actions: bool,
+        num_episodes: int | None,
+        num_timesteps: int | None,
+        active: np.ndarray,
+        started: int,
+        done_episodes: list[JointEpisode],
+    ) -> int:
+        """``_sample``'s loop over an :class:`ArrayVectorEnv`: one array step of all
+        (active) envs per iteration. Returns the env steps taken."""
+        by_episodes = num_episodes is not None
+        num = len(self._envs)
+        env_ts = 0
+        while (
+            (len(done_episodes) < num_episodes)
+            if by_episodes
+            else (env_ts < num_timesteps)
+        ):
+            actions = self._actions(explore, random_actions, env_ts)
+            try:
+                res = self.env.step_arrays(actions, None if active.all() else active)
+            except Exception as err:  # noqa: BLE001 - any env error
+                self._on_env_step_failure(err, explore)
+                active[:] = True
+                started = num
+                if by_episodes:
+                    missing = num_episodes - len(done_episodes)
+                    active[missing:] = False
+                    started = len(done_episodes) + int(active.sum())
+                continue
+            done = res.done
+            reset_rows = np.cumsum(done) - 1
+            for i in np.flatnonzero(active):
+                ro = self._rollouts[i]
+                if ro.t >= ro.cap:
+                    ro.grow()
+                t = ro.t
+                ro.actions[t] = actions[i]
+                ro.rewards[t] = res.reward[i]
+                ro.t = t + 1
+                won = bool(res.won[i]) if res.won is not None else False
+                ro.infos.append(
+                    res.infos[i]
+                    if res.infos is not None
+                    else self._array_infos(res.obs, i, won)
+                )
+                self._write_array_obs(i, res.obs, i, t + 1)
+                env_ts += 1
+                if done[i]:
+                    done_episodes.append(self._finish(i, bool(res.terminated[i])))
+                    if by_episodes and started >= num_episodes:
+                        active[i] = False
+                    else:
+                        started += 1
+                        row = int(reset_rows[i])
+                        self._start_array_episode(
+                            i,
+                            res.reset,
+                            row,
+                            None if res.reset_infos is None else res.reset_infos[row],
+                        )
+        return env_ts
 
     def _on_env_step_failure(self, err: Exception, explore: bool) -> None:
         """RLlib's ``restart_failed_sub_environments``: count the failure, then
@@ -463,6 +606,16 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
             n_rows,
             reduce="lifetime_sum",
         )
+
+
+def _array_task(config: Any) -> bool:
+    """Whether QMIX samples the config's task as one array env (SMAX tasks)."""
+    from rsp_rllib.envs.wrappers import RSPMultiAgentEnv
+
+    if config.env is not RSPMultiAgentEnv or not getattr(config, "array_env", True):
+        return False
+    task = str((config.env_config or {}).get("env", ""))
+    return task.startswith("smax/")
 
 
 def _to_device(batch: Any, device: Any) -> Any:

@@ -1,0 +1,195 @@
+"""ArrayEnvRunner hands the learner the episodes RLlib's runner builds, counts the
+same steps, trains, and refuses what it cannot run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
+
+from rsp_rllib import constants as C
+from rsp_rllib.algorithms.mappo import MAPPOConfig
+from rsp_rllib.env_runners import ArrayEnvRunner, BatchedMetricsEnvRunner
+from rsp_rllib.envs.vector import SequentialArrayEnv
+
+TASK = "builtin/distinct_roles"
+
+
+def _config(task: str = TASK, **runner):
+    return (
+        MAPPOConfig()
+        .task(task)
+        .rsp(beta=0.1)
+        .env_runners(num_envs_per_env_runner=3, **runner)
+        .debugging(seed=3)
+    )
+
+
+def _agent_data(episode) -> dict:
+    out = {}
+    for aid, sa in episode.agent_episodes.items():
+        n = len(sa)
+        obs = sa.get_observations(slice(0, n + 1))
+        out[aid] = {
+            "obs": np.asarray(obs[C.OBS_KEY]),
+            "mask": np.asarray(obs[C.ACTION_MASK_KEY]),
+            "state": np.asarray(obs[C.STATE_KEY]),
+            "actions": np.asarray(sa.get_actions(slice(0, n))),
+            "rewards": np.asarray(sa.get_rewards(slice(0, n))),
+            "infos": sa.get_infos(slice(0, n + 1)),
+            "t_started": sa.t_started,
+            "flags": np.array([sa.is_terminated, sa.is_truncated]),
+        }
+    return out
+
+
+@pytest.mark.parametrize("how", [{"num_timesteps": 80}, {"num_episodes": 4}])
+def test_same_episodes_as_rllibs_runner(how):
+    """Greedy actions of the same module: the same chunks (observations, masks,
+    state, actions, rewards, infos, flags, start times) as RLlib's runner, over two
+    calls (ongoing episodes cut and continued). In episode mode only the first call
+    compares: RLlib's runner also steps the envs past the k-th episode start (see
+    test_episode_mode_starts_exactly_the_episodes_it_returns), so the envs' next
+    episodes differ."""
+    ours = ArrayEnvRunner(config=_config())
+    theirs = MultiAgentEnvRunner(config=_config())
+    theirs.module.set_state(ours.module.get_state())
+    try:
+        for _ in range(2 if "num_timesteps" in how else 1):
+            mine = ours.sample(**how, explore=False)
+            ref = theirs.sample(**how, explore=False)
+            assert len(mine) == len(ref)
+
+            def key(e):
+                return (e.env_t_started, e.env_t, e.get_return())
+
+            for a, b in zip(sorted(mine, key=key), sorted(ref, key=key), strict=True):
+                assert (a.env_t_started, a.env_t) == (b.env_t_started, b.env_t)
+                assert (a.is_terminated, a.is_truncated) == (
+                    b.is_terminated,
+                    b.is_truncated,
+                )
+                da, db = _agent_data(a), _agent_data(b)
+                assert da.keys() == db.keys()
+                for aid in da:
+                    for field in da[aid]:
+                        if field == "infos":
+                            assert da[aid][field] == db[aid][field]
+                        else:
+                            np.testing.assert_array_equal(
+                                da[aid][field], db[aid][field], err_msg=field
+                            )
+    finally:
+        ours.stop()
+        theirs.stop()
+
+
+def test_episode_mode_starts_exactly_the_episodes_it_returns():
+    """sample(num_episodes=k) plays k episodes and returns them all (RLlib's runner
+    keeps every env stepping and returns the first k to finish, which favours short
+    episodes); every step it took is counted."""
+    runner = ArrayEnvRunner(config=_config())
+    try:
+        episodes = runner.sample(num_episodes=5, random_actions=True)
+        assert len(episodes) == 5 and all(e.is_done for e in episodes)
+        metrics = runner.get_metrics()
+        assert metrics["num_episodes"].peek() == 5
+        assert metrics["num_env_steps_sampled"].peek() == sum(len(e) for e in episodes)
+    finally:
+        runner.stop()
+
+
+@pytest.mark.parametrize("how", [{"num_timesteps": 130}, {"num_timesteps": 8}])
+def test_same_counters_as_rllibs_runner(how):
+    ours = ArrayEnvRunner(config=_config())
+    theirs = MultiAgentEnvRunner(config=_config())
+    keep = ("num_env_steps", "num_agent_steps", "num_module_steps", "num_episodes")
+
+    def counters(metrics):
+        def values(tree):
+            if isinstance(tree, dict):
+                return {k: values(v) for k, v in tree.items()}
+            return float(tree.peek())
+
+        return {k: values(v) for k, v in metrics.items() if k.startswith(keep)}
+
+    try:
+        for _ in range(2):
+            ours.sample(**how, random_actions=True)
+            theirs.sample(**how, random_actions=True)
+            assert counters(ours.get_metrics()) == counters(theirs.get_metrics())
+    finally:
+        ours.stop()
+        theirs.stop()
+
+
+def test_episode_metrics_and_callbacks():
+    """RLlib's return / length statistics and the RSA callback come out."""
+    runner = ArrayEnvRunner(config=_config())
+    try:
+        for _ in range(3):
+            runner.sample(num_timesteps=60, random_actions=True)
+        metrics = runner.get_metrics()
+        assert metrics["episode_len_mean"].peek() == 25
+        assert np.isfinite(metrics["episode_return_mean"].peek())
+        assert 0.0 <= metrics[C.RSA_EPISODE_MEAN].peek() <= 1.0
+    finally:
+        runner.stop()
+
+
+def test_mappo_uses_it_by_default_and_array_env_false_is_rllibs_loop():
+    assert MAPPOConfig().env_runner_cls is ArrayEnvRunner
+    config = _config()
+    config.array_env = False
+    runner = ArrayEnvRunner(config=config)
+    try:
+        assert not isinstance(runner.env, SequentialArrayEnv)
+        episodes = runner.sample(num_timesteps=30, random_actions=True)
+        assert sum(e.env_steps() for e in episodes) >= 30
+    finally:
+        runner.stop()
+    assert issubclass(ArrayEnvRunner, BatchedMetricsEnvRunner)
+
+
+def test_refuses_user_connectors_and_other_envs():
+    config = _config()
+    config.env_runners(env_to_module_connector=lambda env, spaces, device: [])
+    with pytest.raises(ValueError, match="config.array_env = False"):
+        ArrayEnvRunner(config=config)
+    other = MAPPOConfig().environment("CartPole-v1")
+    with pytest.raises(ValueError, match="samples the tasks of rsp_rllib"):
+        ArrayEnvRunner(config=other)
+
+
+def test_agents_that_leave_early_get_a_clear_error():
+    """The array path needs every agent at every step."""
+    env = SequentialArrayEnv(
+        {
+            "env": "tests.envs.test_wrappers:make_masked",
+            "env_config": {},
+            "with_state": False,
+        },
+        2,
+    )
+    env.reset_arrays(0)
+    with pytest.raises(ValueError, match="needs every agent to observe"):
+        for _ in range(10):
+            env.step_arrays(np.zeros((2, len(env.agent_ids)), np.int64))
+
+
+def test_num_envs_is_checked():
+    with pytest.raises(ValueError, match="num_envs must be an int >= 1, got 0"):
+        SequentialArrayEnv({"env": TASK}, 0)
+
+
+@pytest.mark.parametrize("trunk", ["mlp", "gru"])
+def test_mappo_trains_on_it(ray_start, trunk):
+    config = _config().network(trunk=trunk)
+    config.training(train_batch_size_per_learner=300, minibatch_size=150, num_epochs=1)
+    algo = config.build_algo()
+    try:
+        result = algo.train()
+        assert result["env_runners"]["num_env_steps_sampled"] >= 300
+        assert C.PREF_LOSS in result["learners"][C.SHARED_MODULE_ID]
+    finally:
+        algo.stop()
