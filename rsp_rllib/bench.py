@@ -73,57 +73,84 @@ def _warm_up(algo, name: str, max_iterations: int = 50) -> None:
     )
 
 
-def throughput(tasks, algos, runners_list, rounds: int, seed: int) -> pd.DataFrame:
-    """Interleaved env-steps/s of ``algos`` (see the module docstring)."""
+#: ``path`` column values: ``config.array_env`` True / False.
+PATHS = {"array": True, "rllib": False}
 
+
+def throughput(
+    tasks,
+    algos,
+    runners_list,
+    rounds: int,
+    seed: int,
+    paths: tuple[str, ...] = ("array",),
+) -> pd.DataFrame:
+    """Interleaved env-steps/s of ``algos`` (see the module docstring).
+
+    ``paths``: keys of :data:`PATHS`; each (algo, path) pair is built and measured
+    in the same interleaved rounds (``"rllib"``: RLlib's sampling loop and vector
+    env, ``config.array_env = False``).
+    """
+    for path in paths:
+        if path not in PATHS:
+            raise ValueError(f"unknown path {path!r}; expected one of {list(PATHS)}")
     rows = []
     for task in tasks:
         for runners in runners_list:
             built = {}
             for name in algos:
-                cfg = get_algorithm(name).build(None).task(task).debugging(seed=seed)
-                cfg.env_runners(num_env_runners=runners)
-                algo = cfg.build_algo()
-                _warm_up(algo, name)
-                built[name] = algo
-            steps = dict.fromkeys(algos, 0.0)
-            secs = dict.fromkeys(algos, 0.0)
-            learned = dict.fromkeys(algos, 0)
+                for path in paths:
+                    cfg = (
+                        get_algorithm(name).build(None).task(task).debugging(seed=seed)
+                    )
+                    cfg.env_runners(num_env_runners=runners)
+                    cfg.array_env = PATHS[path]
+                    algo = cfg.build_algo()
+                    _warm_up(algo, name)
+                    built[(name, path)] = algo
+            steps = dict.fromkeys(built, 0.0)
+            secs = dict.fromkeys(built, 0.0)
+            learned = dict.fromkeys(built, 0)
             for _ in range(rounds):
-                for name, algo in built.items():
+                for key, algo in built.items():
                     t0 = time.perf_counter()
                     result = algo.train()
-                    secs[name] += time.perf_counter() - t0
-                    steps[name] += result["env_runners"]["num_env_steps_sampled"]
-                    learned[name] += _learned(result)
+                    secs[key] += time.perf_counter() - t0
+                    steps[key] += result["env_runners"]["num_env_steps_sampled"]
+                    learned[key] += _learned(result)
             for algo in built.values():
                 algo.stop()
-            for name in algos:
-                sps = steps[name] / secs[name]
+            for name, path in built:
+                key = (name, path)
+                sps = steps[key] / secs[key]
                 rows.append(
                     {
                         "env": task,
                         "algo": name,
+                        "path": path,
                         "num_env_runners": runners,
-                        "env_steps": steps[name],
-                        "seconds": secs[name],
+                        "env_steps": steps[key],
+                        "seconds": secs[key],
                         "env_steps_per_s": sps,
-                        "rounds_with_updates": f"{learned[name]}/{rounds}",
+                        "rounds_with_updates": f"{learned[key]}/{rounds}",
                     }
                 )
                 print(
                     f"[throughput] {task:24s} runners={runners} {name:16s} "
-                    f"{sps:8.0f} env steps/s",
+                    f"{path:6s} {sps:8.0f} env steps/s",
                     flush=True,
                 )
     df = pd.DataFrame(rows)
     base = {
-        (r.env, r.num_env_runners, r.algo): r.env_steps_per_s for r in df.itertuples()
+        (r.env, r.num_env_runners, r.path, r.algo): r.env_steps_per_s
+        for r in df.itertuples()
     }
+
+    def base_of(r):
+        return (r.env, r.num_env_runners, r.path, BASE_OF.get(r.algo))
+
     df["ratio_to_base"] = [
-        r.env_steps_per_s / base[(r.env, r.num_env_runners, BASE_OF[r.algo])]
-        if r.algo in BASE_OF and (r.env, r.num_env_runners, BASE_OF[r.algo]) in base
-        else None
+        r.env_steps_per_s / base[base_of(r)] if base_of(r) in base else None
         for r in df.itertuples()
     ]
     df["vs_epymarl"] = [

@@ -7,12 +7,16 @@ results/testbeds`` measures, per task:
    directly (the task family's ``simulator_steps_per_second``: ``smax`` ->
    :mod:`rsp_rllib.envs.smax`, ``grf`` -> :mod:`rsp_rllib.envs.football`) and of
    the wrapped task as RLlib steps it (:class:`~rsp_rllib.envs.RSPMultiAgentEnv`
-   over the PettingZoo env), and their ratio (the wrappers' overhead). For SMAX
-   also the simulator vmapped over 16 envs, what a vectorised env runner could get
-   (RLlib 2.60's ``MultiAgentEnvRunner`` steps its envs one by one).
+   over the PettingZoo env), and their ratio (the wrappers' overhead); the
+   array-stepped vector env of 16 envs the env runners step
+   (:func:`rsp_rllib.envs.vector.make_array_env`); for SMAX also the simulator
+   vmapped over 16 envs.
 2. **Training env steps/s** of each algorithm (default qmix, qmix-rsp, mappo,
-   mappo-rsp) with :func:`rsp_rllib.bench.throughput`: all built at once, one
-   warm-up iteration each, then interleaved rounds.
+   mappo-rsp) with :func:`rsp_rllib.bench.throughput`: all built at once, warmed
+   up, then interleaved rounds. With 0 remote env runners both sampling paths
+   (``--paths``: the array path and RLlib's loop, ``config.array_env``) are
+   measured side by side; then the array path with each count of ``--runners``.
+   Each row has its ratio to the single-env simulator rate of the same run.
 
 Files in ``--out`` (written atomically; rows of tasks measured again replace the
 old ones, other tasks' rows are kept, so the families can be measured apart):
@@ -109,6 +113,43 @@ def wrapped_steps_per_second(task: str, seconds: float, seed: int = 0) -> float:
     return steps / elapsed
 
 
+def vector_steps_per_second(
+    task: str, seconds: float, seed: int = 0, num_envs: int = SMAX_VMAP_ENVS
+) -> float:
+    """Joint env steps/s of the task's array-stepped vector env (what the env
+    runners step: :func:`rsp_rllib.envs.vector.make_array_env`), uniform random
+    valid actions drawn in numpy, every output moved to numpy. Construction and the
+    first steps (compilation) are not timed."""
+    from rsp_rllib.envs.vector import make_array_env
+
+    if not seconds > 0:
+        raise ValueError(f"seconds must be positive, got {seconds!r}.")
+    env = make_array_env({"env": task, "with_state": True}, num_envs)
+    rng = np.random.default_rng(seed)
+    try:
+        o = env.reset_arrays(seed)
+        avail = o.avail
+
+        def step(avail):
+            res = env.step_arrays((rng.random(avail.shape) * avail).argmax(-1))
+            nxt = res.obs.avail
+            if res.reset is not None:
+                nxt = nxt.copy()
+                nxt[res.done] = res.reset.avail
+            return nxt
+
+        for _ in range(3):
+            avail = step(avail)
+        steps = 0
+        start = time.perf_counter()
+        while (elapsed := time.perf_counter() - start) < seconds:
+            avail = step(avail)
+            steps += num_envs
+    finally:
+        env.close()
+    return steps / elapsed
+
+
 def raw_throughput(tasks: list[str], seconds: float, seed: int) -> pd.DataFrame:
     """Part 1 (see the module docstring): one row per task and measurement."""
     rows = []
@@ -145,6 +186,15 @@ def raw_throughput(tasks: list[str], seconds: float, seed: int) -> pd.DataFrame:
                     "ratio_to_simulator": vm / sim,
                 }
             )
+        vec = vector_steps_per_second(task, seconds, seed)
+        rows.append(
+            {
+                "env": task,
+                "measure": f"vector env as the runners step it ({SMAX_VMAP_ENVS} envs)",
+                "env_steps_per_s": vec,
+                "ratio_to_simulator": vec / sim,
+            }
+        )
         for r in rows[first:]:
             print(
                 f"[raw] {task:30s} {r['measure']:36s} "
@@ -306,6 +356,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=3, help="training rounds")
     p.add_argument("--algos", default=",".join(DEFAULT_ALGOS))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--runners",
+        type=int,
+        nargs="+",
+        default=[0, 1, 2],
+        help="remote env runner counts (the array path; 0 also measures --paths)",
+    )
+    p.add_argument(
+        "--paths",
+        nargs="+",
+        default=["array", "rllib"],
+        help="sampling paths measured with 0 runners: array (config.array_env) "
+        "and/or rllib (RLlib's loop)",
+    )
     p.add_argument("--skip-raw", action="store_true")
     p.add_argument("--skip-train", action="store_true")
     args = p.parse_args(argv)
@@ -343,14 +407,38 @@ def main(argv: list[str] | None = None) -> int:
 
         # Every algorithm stays built (idle actors) while one trains: declare
         # enough logical CPUs. The machine has 2 real cores.
-        ray.init(num_cpus=2 + len(algos), include_dashboard=False, log_to_driver=False)
+        most = len(algos) * len(args.paths) * (1 + max(args.runners))
+        ray.init(num_cpus=2 + most, include_dashboard=False, log_to_driver=False)
         try:
-            tp = throughput(args.tasks, algos, (0,), args.rounds, seed=args.seed)
+            parts = []
+            for runners in args.runners:
+                # Both paths side by side without remote runners; the scaling
+                # with runners on the array path.
+                paths = tuple(args.paths) if runners == 0 else ("array",)
+                parts.append(
+                    throughput(
+                        args.tasks, algos, (runners,), args.rounds, args.seed, paths
+                    )
+                )
+            tp = pd.concat(parts, ignore_index=True)
         finally:
             ray.shutdown()
-        tp = _merge(
-            out / "train_throughput.csv", tp, ["env", "algo", "num_env_runners"]
-        )
+        if not args.skip_raw:
+            single = {
+                r.env: r.env_steps_per_s
+                for r in raw.itertuples()
+                if r.measure == "simulator (direct, 1 env)"
+            }
+            tp["ratio_to_raw_1env"] = [
+                r.env_steps_per_s / single[r.env] if r.env in single else None
+                for r in tp.itertuples()
+            ]
+        old_tp = out / "train_throughput.csv"
+        if old_tp.exists() and "path" not in pd.read_csv(old_tp).columns:
+            # Rows measured before the array path existed were RLlib's loop.
+            old = pd.read_csv(old_tp).assign(path="rllib")
+            atomic_write_bytes(old_tp, old.to_csv(index=False).encode())
+        tp = _merge(old_tp, tp, ["env", "algo", "path", "num_env_runners"])
         atomic_write_bytes(
             out / "train_throughput.csv", tp.to_csv(index=False).encode()
         )
@@ -373,7 +461,9 @@ def main(argv: list[str] | None = None) -> int:
         )
     if (out / "train_throughput.csv").exists():
         md.append(
-            "## Training env steps/s (interleaved rounds, 0 remote env runners)\n\n"
+            "## Training env steps/s (interleaved rounds; path: array = the array "
+            "path, rllib = RLlib's loop; ratio_to_raw_1env: to the single-env "
+            "simulator rate of the same run)\n\n"
             + _md(pd.read_csv(out / "train_throughput.csv"))
             + "\n"
         )
