@@ -39,6 +39,10 @@ class MARLConfigMixin:
         #: envs. False: RLlib's own loop and ``SyncVectorMultiAgentEnv`` (sub-envs
         #: one by one; needed for user env-to-module / module-to-env connectors).
         self.array_env: bool = True
+        #: Worker processes of the grf vector env per env runner (array path);
+        #: None = the CPUs shared among the env runners (at most one per env), 0 =
+        #: the envs in the runner's own process.
+        self.env_workers: int | None = None
         self.multi_agent(policies={C.SHARED_MODULE_ID}, policy_mapping_fn=map_to_shared)
 
     #: Whether the env wrapper must provide the global state (centralized critic,

@@ -173,7 +173,12 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
                 logger.warning("closing the previous env failed: %r", err)
             self.env = None
         wrapper_config = dict(self.config.env_config or {})
-        self.env = make_array_env(wrapper_config, self.config.num_envs_per_env_runner)
+        self.env = make_array_env(
+            wrapper_config,
+            self.config.num_envs_per_env_runner,
+            workers=getattr(self.config, "env_workers", None),
+            num_env_runners=self.config.num_env_runners or 0,
+        )
         self.num_envs = self.env.num_envs
         self._needs_initial_reset = True
         self._episodes = None

@@ -30,6 +30,7 @@ Implementations:
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -51,6 +52,7 @@ __all__ = [
     "ArrayStep",
     "ArrayVectorEnv",
     "SequentialArrayEnv",
+    "default_workers",
     "make_array_env",
 ]
 
@@ -396,10 +398,23 @@ class SequentialArrayEnv(ArrayVectorEnv):
     def _alive(infos: dict) -> list[bool]:
         return [bool(info.get(INFO_ALIVE_KEY, True)) for info in infos.values()]
 
-    def reset_arrays(self, seed: int | None = None) -> ArrayObs:
+    def reset_arrays(self, seed: int | Sequence[int] | None = None) -> ArrayObs:
+        """As :meth:`ArrayVectorEnv.reset_arrays`; ``seed`` may also be one seed
+        per env."""
+        if seed is None or isinstance(seed, (int, np.integer)):
+            seeds = [
+                None if seed is None else int(seed) + i for i in range(self.num_envs)
+            ]
+        else:
+            seeds = [int(s) for s in seed]
+            if len(seeds) != self.num_envs:
+                raise ValueError(
+                    f"reset_arrays needs one seed per env ({self.num_envs}), got "
+                    f"{len(seeds)}"
+                )
         infos_l = []
         for i, env in enumerate(self.sub_envs):
-            obs, infos = env.reset(seed=None if seed is None else seed + i)
+            obs, infos = env.reset(seed=seeds[i])
             self._write(self._obs, i, i, obs, "at reset")
             self._obs.alive[i] = [
                 bool(infos.get(a, {}).get(INFO_ALIVE_KEY, True)) for a in self.agent_ids
@@ -492,15 +507,31 @@ def _check_num_envs(num_envs: Any) -> None:
         raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
 
 
-def make_array_env(wrapper_config: dict[str, Any], num_envs: int) -> ArrayVectorEnv:
+def default_workers(num_envs: int, num_env_runners: int = 0) -> int:
+    """Worker processes of a process-pool vector env when none are configured:
+    this machine's CPUs shared among the env runners, at most one per env."""
+    cpus = os.cpu_count() or 1
+    return max(1, min(num_envs, cpus // max(1, num_env_runners)))
+
+
+def make_array_env(
+    wrapper_config: dict[str, Any],
+    num_envs: int,
+    workers: int | None = None,
+    num_env_runners: int = 0,
+) -> ArrayVectorEnv:
     """The fastest :class:`ArrayVectorEnv` for a task.
 
     ``smax/*`` tasks: :class:`~rsp_rllib.envs.smax.SMAXVectorEnv` (one JAX call per
-    step); every other task: :class:`SequentialArrayEnv`.
+    step); ``grf/*`` tasks: :class:`~rsp_rllib.envs.football_pool.FootballPoolEnv`
+    (``workers`` processes; 0 = the envs in this process); every other task:
+    :class:`SequentialArrayEnv`.
 
     Args:
         wrapper_config: :class:`~rsp_rllib.envs.RSPMultiAgentEnv`'s config.
         num_envs: ``N >= 1`` (``num_envs_per_env_runner``).
+        workers: GRF worker processes (None: :func:`default_workers`).
+        num_env_runners: Remote env runners (for the default worker count).
     """
     _check_num_envs(num_envs)
     from rsp_rllib.envs.registry import resolve_env
@@ -510,4 +541,11 @@ def make_array_env(wrapper_config: dict[str, Any], num_envs: int) -> ArrayVector
         from rsp_rllib.envs.smax import SMAXVectorEnv
 
         return SMAXVectorEnv.from_wrapper_config(wrapper_config, num_envs)
+    if task.startswith("grf/"):
+        if workers is None:
+            workers = default_workers(num_envs, num_env_runners)
+        if workers != 0:
+            from rsp_rllib.envs.football_pool import FootballPoolEnv
+
+            return FootballPoolEnv(wrapper_config, num_envs, workers)
     return SequentialArrayEnv(wrapper_config, num_envs)

@@ -234,10 +234,15 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
         rows = x.permute(0, 2, 1, 3).reshape(b * n, t, self.in_dim)
         idx = torch.arange(n, device=x.device).repeat(b).unsqueeze(1).expand(b * n, t)
         state0 = {k: v.to(x.device).expand(b * n, -1) for k, v in self._initial.items()}
-        q, _, extra = net(rows, idx, state0)
+        mask = batch.get(Columns.LOSS_MASK)
+        if mask is None or b < 2 * LENGTH_BUCKETS:
+            q, _, extra = net(rows, idx, state0)
+            gate = extra.get("gate")
+        else:
+            q, gate = _bucketed_forward(net, rows, idx, state0, mask, n)
         out = {C.Q_VALUES: q.view(b, n, t, -1).permute(0, 2, 1, 3)}
-        if "gate" in extra:
-            out[C.GATE] = extra["gate"].view(b, n, t).permute(0, 2, 1)
+        if gate is not None:
+            out[C.GATE] = gate.view(b, n, t).permute(0, 2, 1)
         return out
 
     # -- forward passes ----------------------------------------------------------------
@@ -263,6 +268,63 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
     def forward_target(self, batch: dict[str, Any]) -> dict[str, Any]:
         """Target network on the joint train layout: ``q_values`` ``[B, T, n, A]``."""
         return self._joint_forward(self._target_net, batch)
+
+
+#: Length groups of a train batch's episodes (see :func:`_bucketed_forward`).
+LENGTH_BUCKETS = 4
+
+
+def _bucketed_forward(
+    net: nn.Module,
+    rows: torch.Tensor,
+    idx: torch.Tensor,
+    state0: dict[str, torch.Tensor],
+    mask: torch.Tensor,
+    n: int,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The agent network over a train batch, without the padding's work.
+
+    A batch pads every episode to the longest one's ``T + 1`` observations; on
+    SMAX most episodes are far shorter than the 100-step limit that some reach, so
+    the GRU would spend most of its time on padding. Here the episodes are sorted
+    by length and split into :data:`LENGTH_BUCKETS` groups, and each group runs
+    only up to its own longest episode. Every valid step gets the Q-values (and
+    gate) of the padded forward pass (the GRU at step s reads steps <= s only; up
+    to float rounding of the smaller matrix products). Padding beyond a group's
+    longest episode gets zeros instead of values computed from zero inputs; every
+    use of padded steps is masked.
+
+    Args:
+        rows: ``[B * n, T + 1, D]`` per (episode, agent) inputs, episode-major.
+        idx: ``[B * n, T + 1]`` agent indices.
+        state0: Initial states ``[B * n, H]``.
+        mask: ``[B, T]`` valid steps (``LOSS_MASK``).
+        n: Agents per episode.
+
+    Returns:
+        Q ``[B * n, T + 1, A]`` and the gate ``[B * n, T + 1]`` (or None).
+    """
+    t = rows.shape[1]
+    lengths = (mask.sum(1).long() + 1).clamp(max=t)  # Valid observations.
+    order = torch.argsort(lengths)
+    agents = torch.arange(n, device=rows.device)
+    qs, gates, row_order = [], [], []
+    for group in torch.tensor_split(order, LENGTH_BUCKETS):
+        if group.numel() == 0:
+            continue
+        t_g = int(lengths[group].max())
+        r = (group.unsqueeze(1) * n + agents).reshape(-1)
+        q_g, _, extra = net(
+            rows[r, :t_g], idx[r, :t_g], {k: v[r] for k, v in state0.items()}
+        )
+        qs.append(nn.functional.pad(q_g, (0, 0, 0, t - t_g)))
+        if "gate" in extra:
+            gates.append(nn.functional.pad(extra["gate"], (0, t - t_g)))
+        row_order.append(r)
+    inverse = torch.argsort(torch.cat(row_order))
+    q = torch.cat(qs)[inverse]
+    gate = torch.cat(gates)[inverse] if gates else None
+    return q, gate
 
 
 class SharedRecurrentQModule(RecurrentQModule):

@@ -140,7 +140,9 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
     @override(MultiAgentEnvRunner)
     def make_env(self) -> None:
         """SMAX tasks: one :class:`~rsp_rllib.envs.smax.SMAXVectorEnv` (all envs in
-        one JAX call per step); other tasks: RLlib's vector env."""
+        one JAX call per step); GRF tasks: the envs in worker processes
+        (:class:`~rsp_rllib.envs.football_pool.FootballPoolEnv`); other tasks:
+        RLlib's vector env."""
         if not _array_task(self.config):
             super().make_env()
             return
@@ -151,7 +153,10 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
                 logger.warning("closing the previous env failed: %r", err)
             self.env = None
         self.env = make_array_env(
-            dict(self.config.env_config or {}), self.config.num_envs_per_env_runner
+            dict(self.config.env_config or {}),
+            self.config.num_envs_per_env_runner,
+            workers=getattr(self.config, "env_workers", None),
+            num_env_runners=self.config.num_env_runners or 0,
         )
         self.num_envs = self.env.num_envs
         self._needs_initial_reset = True
@@ -609,13 +614,13 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
 
 
 def _array_task(config: Any) -> bool:
-    """Whether QMIX samples the config's task as one array env (SMAX tasks)."""
+    """Whether QMIX samples the config's task as one array env (SMAX, GRF)."""
     from rsp_rllib.envs.wrappers import RSPMultiAgentEnv
 
     if config.env is not RSPMultiAgentEnv or not getattr(config, "array_env", True):
         return False
     task = str((config.env_config or {}).get("env", ""))
-    return task.startswith("smax/")
+    return task.startswith(("smax/", "grf/"))
 
 
 def _to_device(batch: Any, device: Any) -> Any:

@@ -480,6 +480,7 @@ def test_last_action_input_matches_pymarl2_stepwise(ray_start, variant):
         obs = batch[Columns.OBS][C.OBS_KEY]
         acts = batch[Columns.ACTIONS].long()
         b, t1, n, _ = obs.shape
+        lengths = batch[Columns.LOSS_MASK].sum(1).long() + 1  # Observations.
         state = {k: v.expand(b * n, -1) for k, v in module.get_initial_state().items()}
         for t in range(t1):
             last = (
@@ -498,8 +499,48 @@ def test_last_action_input_matches_pymarl2_stepwise(ray_start, variant):
             }
             with torch.no_grad():
                 q, _, state, _ = module._rows_forward(step)
+            # Steps within each episode (the train pass leaves the padding at 0).
+            valid = lengths > t
             torch.testing.assert_close(
-                q.view(b, n, -1), q_train[:, t], rtol=1e-5, atol=1e-5
+                q.view(b, n, -1)[valid], q_train[:, t][valid], rtol=1e-5, atol=1e-5
+            )
+    finally:
+        algo.stop()
+
+
+@pytest.mark.parametrize("variant", ["qmix", "qmix-rsp"])
+def test_train_pass_skips_the_padding_but_not_a_valid_step(ray_start, variant):
+    """Episodes of mixed lengths: the length-bucketed train pass gives the padded
+    pass's Q-values (and gate) at every valid step."""
+    config = (
+        get_algorithm(variant)
+        .build(None)
+        .task(MASKED, {"episode_len": 12, "terminate_prob": 0.15})
+    )
+    algo = build(small(config))
+    try:
+        algo.replay.add(algo.env_runner.sample(num_episodes=40, random_actions=True))
+        learner = algo.learner_group._learner
+        module = learner.module[C.SHARED_MODULE_ID].unwrapped()
+        batch = learner._convert_batch_type(build_train_batch(algo.replay.sample(40)))[
+            C.SHARED_MODULE_ID
+        ]
+        mask = batch[Columns.LOSS_MASK]
+        lengths = mask.sum(1).long() + 1
+        assert lengths.min() < lengths.max()  # Mixed lengths, so padding exists.
+        padded = {k: v for k, v in batch.items() if k != Columns.LOSS_MASK}
+        with torch.no_grad():
+            fast = module.forward_train(batch)
+            slow = module.forward_train(padded)
+            fast_target = module.forward_target(batch)[C.Q_VALUES]
+            slow_target = module.forward_target(padded)[C.Q_VALUES]
+        t1 = fast[C.Q_VALUES].shape[1]
+        valid = torch.arange(t1)[None, :] < lengths[:, None]  # [B, T+1]
+        for a, b_ in ((fast[C.Q_VALUES], slow[C.Q_VALUES]), (fast_target, slow_target)):
+            torch.testing.assert_close(a[valid], b_[valid], rtol=1e-5, atol=1e-5)
+        if C.GATE in fast:
+            torch.testing.assert_close(
+                fast[C.GATE][valid], slow[C.GATE][valid], rtol=1e-5, atol=1e-5
             )
     finally:
         algo.stop()
