@@ -183,8 +183,44 @@ class PreferenceTarget:
             if valid is None
             else torch.as_tensor(valid).reshape(-1).to(torch.float32) > 0
         )
+        if v is not None and not bool(v.all()):
+            # Padding rows (most of a batch of short SMAX episodes) get os = x = 0
+            # without passing over their [n, L] observations; the valid rows get
+            # exactly what they would get in the padded computation (padding has
+            # weight 0 in the statistics).
+            rows = v.nonzero().squeeze(1)
+            x_v, a_v = x[rows], a[rows]
+            if update:
+                self._update(x_v, a_v)
+            part = self._rows(x_v, a_v)
+            full = [torch.zeros(x.shape[0], dtype=torch.float32) for _ in range(2)]
+            for out, got in zip(full, part[:2], strict=True):
+                out[rows] = got
+            os_t, spread = full
+            tau = part[2]
+            target = smooth_step(tau - spread, self.gamma)
+            return TargetBatch(
+                os=os_t.reshape(lead),
+                spread=spread.reshape(lead),
+                target=target.reshape(lead),
+                tau=tau,
+            )
         if update:
-            self._update(x, a if v is None else a * v.unsqueeze(-1).float())
+            self._update(x, a)
+        os_t, spread, tau = self._rows(x, a)
+        target = smooth_step(tau - spread, self.gamma)
+        return TargetBatch(
+            os=os_t.reshape(lead),
+            spread=spread.reshape(lead),
+            target=target.reshape(lead),
+            tau=tau,
+        )
+
+    def _rows(
+        self, x: torch.Tensor, a: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """os ``[N]``, x ``[N]`` and tau of data rows ``x [N, n, L]`` with alive
+        ``a`` (the running median, if any, takes every row's x)."""
         na = a.sum(1, keepdim=True)  # [N, 1]
         wa = a.unsqueeze(-1)
         mean_a = (x * wa).sum(1) / na.clamp(min=1.0)  # [N, L]
@@ -204,19 +240,11 @@ class PreferenceTarget:
         else:  # Every feature constant so far: the agents observe the same.
             spread = torch.zeros_like(os_t)
         if self._median is not None:
-            self._median.push(
-                (spread if v is None else spread[v]).detach().cpu().numpy()
-            )
+            self._median.push(spread.detach().cpu().numpy())
             tau = self._median.value()
         else:
             tau = float(self.tau)
-        target = smooth_step(tau - spread, self.gamma)
-        return TargetBatch(
-            os=os_t.reshape(lead),
-            spread=spread.reshape(lead),
-            target=target.reshape(lead),
-            tau=tau,
-        )
+        return os_t, spread, tau
 
     # -- state ------------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:

@@ -78,10 +78,15 @@ def test_padding_and_dead_agents_stay_out_of_the_statistics():
     padded = obs.copy()
     padded[1, 3:] = 1e6  # Padding garbage must not move sigma.
     a = PreferenceTarget(0.25, 0.5)
-    a.compute(padded, valid=valid)
+    out_a = a.compute(padded, valid=valid)
     b = PreferenceTarget(0.25, 0.5)
-    b.compute(obs[valid])
+    out_b = b.compute(obs[valid])
     np.testing.assert_allclose(a.sigma(), b.sigma(), rtol=1e-10)
+    # The valid rows get what they get alone; padding rows get x = os = 0.
+    for field in ("os", "spread", "target"):
+        got = getattr(out_a, field)
+        np.testing.assert_allclose(got[valid], getattr(out_b, field), rtol=1e-6)
+    assert (out_a.spread[~valid] == 0).all() and (out_a.os[~valid] == 0).all()
     alive = np.ones((6, 3), bool)
     alive[:, 2] = False
     c = PreferenceTarget(0.25, 0.5).compute(obs[0], alive)
