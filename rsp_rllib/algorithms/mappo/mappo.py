@@ -64,7 +64,9 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         self.grad_clip = 10.0
         self.num_env_runners = 0
         self.num_envs_per_env_runner = 16
-        self.rollout_fragment_length = 25
+        # RLlib's "auto": the train batch split evenly over env runners and envs
+        # (a fixed length fails RLlib's batch-size check with 2+ runners).
+        self.rollout_fragment_length = "auto"
         # Samples the array-stepped vector envs and builds the episodes in bulk
         # (``array_env = False``: RLlib's loop, counters logged once per sample).
         self.env_runner_cls = ArrayEnvRunner
