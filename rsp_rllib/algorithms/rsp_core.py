@@ -190,24 +190,18 @@ class PreferenceTarget:
             # weight 0 in the statistics).
             rows = v.nonzero().squeeze(1)
             x_v, a_v = x[rows], a[rows]
-            if update:
-                self._update(x_v, a_v)
-            part = self._rows(x_v, a_v)
-            full = [torch.zeros(x.shape[0], dtype=torch.float32) for _ in range(2)]
-            for out, got in zip(full, part[:2], strict=True):
-                out[rows] = got
-            os_t, spread = full
-            tau = part[2]
-            target = smooth_step(tau - spread, self.gamma)
-            return TargetBatch(
-                os=os_t.reshape(lead),
-                spread=spread.reshape(lead),
-                target=target.reshape(lead),
-                tau=tau,
-            )
+        else:
+            rows, x_v, a_v = None, x, a
         if update:
-            self._update(x, a)
-        os_t, spread, tau = self._rows(x, a)
+            self._update(x_v, a_v)
+        os_t, spread, tau = self._rows(x_v, a_v)
+        if rows is not None:
+            os_t = torch.zeros(x.shape[0], dtype=torch.float32).index_copy(
+                0, rows, os_t
+            )
+            spread = torch.zeros(x.shape[0], dtype=torch.float32).index_copy(
+                0, rows, spread
+            )
         target = smooth_step(tau - spread, self.gamma)
         return TargetBatch(
             os=os_t.reshape(lead),

@@ -73,7 +73,7 @@ from rsp_rllib.env_runners.batched_metrics import BatchedMetricsEnvRunner
 from rsp_rllib.envs.vector import ArrayObs, ArrayStep, ArrayVectorEnv, make_array_env
 from rsp_rllib.nn.action_selection import random_available
 
-__all__ = ["ArrayEnvRunner", "log_sampled_counts"]
+__all__ = ["ArrayEnvRunner", "log_sampled_counts", "restart_envs_or_raise"]
 
 logger = logging.getLogger(__name__)
 _ALL = "__all__"
@@ -526,25 +526,31 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
             v[idx] = self._init_state[k]
 
     def _on_env_step_failure(self, err: Exception, explore: bool) -> None:
-        """RLlib's ``restart_failed_sub_environments``: count the failure, then
-        re-create the envs and drop the episodes in progress, or raise."""
-        self.metrics.log_value(NUM_ENV_STEP_FAILURES_LIFETIME, 1, reduce="lifetime_sum")
-        if not self.config.restart_failed_sub_environments:
-            raise RuntimeError(
-                f"{type(self).__name__}: an env step failed and "
-                "restart_failed_sub_environments is off (set "
-                "config.fault_tolerance(restart_failed_sub_environments=True) to "
-                f"re-create the envs and go on): {err!r}"
-            ) from err
-        logger.exception(
-            "%s: env step failed; re-creating the envs and dropping the episodes in "
-            "progress: %r",
-            type(self).__name__,
-            err,
-        )
-        self.make_env()
-        self._setup_layout()
-        self._reset_all(explore)
+        restart_envs_or_raise(self, err, explore)
+
+
+def restart_envs_or_raise(runner: Any, err: Exception, explore: bool) -> None:
+    """RLlib's ``restart_failed_sub_environments`` for a runner with its own loop:
+    count the failure, then re-create the envs and drop the episodes in progress
+    (``make_env``, ``_setup_layout``, ``_reset_all``), or raise when the option is
+    off."""
+    runner.metrics.log_value(NUM_ENV_STEP_FAILURES_LIFETIME, 1, reduce="lifetime_sum")
+    name = type(runner).__name__
+    if not runner.config.restart_failed_sub_environments:
+        raise RuntimeError(
+            f"{name}: an env step failed and restart_failed_sub_environments is off "
+            "(set config.fault_tolerance(restart_failed_sub_environments=True) to "
+            f"re-create the envs and go on): {err!r}"
+        ) from err
+    logger.exception(
+        "%s: env step failed; re-creating the envs and dropping the episodes in "
+        "progress: %r",
+        name,
+        err,
+    )
+    runner.make_env()
+    runner._setup_layout()
+    runner._reset_all(explore)
 
 
 def _next_obs(res: ArrayStep) -> ArrayObs:

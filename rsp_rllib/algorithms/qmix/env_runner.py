@@ -35,23 +35,16 @@ import numpy as np
 import torch
 from ray.rllib.callbacks.utils import make_callback
 from ray.rllib.core.columns import Columns
-from ray.rllib.env.env_runner import NUM_ENV_STEP_FAILURES_LIFETIME
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
 from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import (
-    NUM_AGENT_STEPS_SAMPLED,
-    NUM_AGENT_STEPS_SAMPLED_LIFETIME,
-    NUM_ENV_STEPS_SAMPLED,
     NUM_ENV_STEPS_SAMPLED_LIFETIME,
-    NUM_EPISODES,
-    NUM_EPISODES_LIFETIME,
-    NUM_MODULE_STEPS_SAMPLED,
-    NUM_MODULE_STEPS_SAMPLED_LIFETIME,
 )
 
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.qmix.replay import JointEpisode
+from rsp_rllib.env_runners.array_runner import log_sampled_counts, restart_envs_or_raise
 from rsp_rllib.envs.vector import ArrayObs, ArrayVectorEnv, make_array_env
 from rsp_rllib.metrics import alive_from_infos
 from rsp_rllib.nn.action_selection import random_available
@@ -565,51 +558,13 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         return env_ts
 
     def _on_env_step_failure(self, err: Exception, explore: bool) -> None:
-        """RLlib's ``restart_failed_sub_environments``: count the failure, then
-        re-create the envs and reset every episode (their data is dropped), or
-        raise when the option is off."""
-        self.metrics.log_value(NUM_ENV_STEP_FAILURES_LIFETIME, 1, reduce="lifetime_sum")
-        if not self.config.restart_failed_sub_environments:
-            raise RuntimeError(
-                f"{type(self).__name__}: an env step failed and "
-                "restart_failed_sub_environments is off (set "
-                "config.fault_tolerance(restart_failed_sub_environments=True) to "
-                f"re-create the env and go on): {err!r}"
-            ) from err
-        logger.exception(
-            "%s: env step failed; re-creating the envs and dropping the episodes in "
-            "progress: %r",
-            type(self).__name__,
-            err,
-        )
-        self.make_env()
-        self._setup_layout()
-        self._reset_all(explore)
+        """RLlib's ``restart_failed_sub_environments`` (see
+        :func:`~rsp_rllib.env_runners.array_runner.restart_envs_or_raise`)."""
+        restart_envs_or_raise(self, err, explore)
 
     def _log_sample_metrics(self, env_ts: int, episodes: int) -> None:
-        log = self.metrics.log_value
-        log(NUM_ENV_STEPS_SAMPLED, env_ts, reduce="sum")
-        log(
-            NUM_ENV_STEPS_SAMPLED_LIFETIME,
-            env_ts,
-            reduce="lifetime_sum",
-            with_throughput=True,
-        )
-        log(NUM_EPISODES, episodes, reduce="sum")
-        log(NUM_EPISODES_LIFETIME, episodes, reduce="lifetime_sum")
-        for aid in self._agent_ids:
-            log((NUM_AGENT_STEPS_SAMPLED, str(aid)), env_ts, reduce="sum")
-            log(
-                (NUM_AGENT_STEPS_SAMPLED_LIFETIME, str(aid)),
-                env_ts,
-                reduce="lifetime_sum",
-            )
-        n_rows = env_ts * len(self._agent_ids)
-        log((NUM_MODULE_STEPS_SAMPLED, self._module_id), n_rows, reduce="sum")
-        log(
-            (NUM_MODULE_STEPS_SAMPLED_LIFETIME, self._module_id),
-            n_rows,
-            reduce="lifetime_sum",
+        log_sampled_counts(
+            self.metrics, env_ts, episodes, self._agent_ids, self._module_id
         )
 
 
