@@ -64,9 +64,11 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         self.grad_clip = 10.0
         self.num_env_runners = 0
         self.num_envs_per_env_runner = 16
-        # RLlib's "auto": the train batch split evenly over env runners and envs
-        # (a fixed length fails RLlib's batch-size check with 2+ runners).
-        self.rollout_fragment_length = "auto"
+        # 25 steps per env and sample call. With 2+ remote env runners RLlib's
+        # batch-size check asks for rollout_fragment_length="auto" (its error says
+        # so); "auto" is not the default because a checkpoint restored with it
+        # counted one sample call fewer in num_env_steps_sampled_lifetime (test).
+        self.rollout_fragment_length = 25
         # Samples the array-stepped vector envs and builds the episodes in bulk
         # (``array_env = False``: RLlib's loop, counters logged once per sample).
         self.env_runner_cls = ArrayEnvRunner
