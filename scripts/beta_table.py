@@ -24,6 +24,7 @@ METRICS = {
     "rsp_pref_target_mean": "target T",
     "rsp_gate_target_corr": "corr(g, T)",
     "eval_rsa_mean": "greedy RSA",
+    "eval_win_rate": "greedy win rate",
 }
 
 
@@ -48,8 +49,8 @@ def main(argv: list[str]) -> int:
         .set_index(["task", "algo", "beta", "seed"])
     )
     last = last.set_index(["task", "algo", "beta", "seed"])
-    for col in ("eval_episode_return_mean", "eval_rsa_mean"):
-        last[col] = evals[col]
+    for col in ("eval_episode_return_mean", "eval_rsa_mean", "eval_win_rate"):
+        last[col] = evals[col] if col in evals else float("nan")
     last = last.reset_index()
     out = Path(argv[1])
     cols = ["task", "algo", "beta", "seed", "env_steps", *METRICS]
@@ -64,12 +65,13 @@ def main(argv: list[str]) -> int:
         .reset_index()
     )
     md = [
-        "# Beta sweep (built-in tasks)",
+        "# Beta sweep",
         "",
         f"Dataset `{argv[0]}`, written by `python scripts/beta_table.py` "
         "(results/README.md has the sweep command). Per trial its last iteration "
         "(greedy: its last evaluation, 32 episodes); mean +- std over seeds. "
-        "Ideal greedy return 25 on both tasks.",
+        "Built-in tasks: ideal greedy return 25; SMAX: team return at most 2, "
+        "win rate over the 32 greedy episodes (tasks without a won flag: -).",
         "",
         table.to_markdown(index=False),
         "",
