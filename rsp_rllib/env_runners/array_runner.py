@@ -73,7 +73,12 @@ from rsp_rllib.env_runners.batched_metrics import BatchedMetricsEnvRunner
 from rsp_rllib.envs.vector import ArrayObs, ArrayStep, ArrayVectorEnv, make_array_env
 from rsp_rllib.nn.action_selection import random_available
 
-__all__ = ["ArrayEnvRunner", "log_sampled_counts", "restart_envs_or_raise"]
+__all__ = [
+    "ArrayEnvRunner",
+    "log_sampled_counts",
+    "restart_envs_or_raise",
+    "step_or_restart",
+]
 
 logger = logging.getLogger(__name__)
 _ALL = "__all__"
@@ -446,16 +451,11 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
             else (env_ts < num_timesteps)
         ):
             actions, logp, dist, state_out = self._act(explore, random_actions, env_ts)
-            try:
-                res = self.env.step_arrays(actions, None if active.all() else active)
-            except Exception as err:  # noqa: BLE001 - any env error
-                self._on_env_step_failure(err, explore)
-                active[:] = True
-                started = num
-                if by_episodes:
-                    missing = num_episodes - len(done_episodes)
-                    active[missing:] = False
-                    started = len(done_episodes) + int(active.sum())
+            res, restarted = step_or_restart(
+                self, actions, active, explore, num_episodes, len(done_episodes)
+            )
+            if res is None:
+                started = restarted
                 continue
             done = res.done
             reset_rows = np.cumsum(done) - 1
@@ -527,6 +527,33 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
 
     def _on_env_step_failure(self, err: Exception, explore: bool) -> None:
         restart_envs_or_raise(self, err, explore)
+
+
+def step_or_restart(
+    runner: Any,
+    actions: np.ndarray,
+    active: np.ndarray,
+    explore: bool,
+    num_episodes: int | None,
+    n_done: int,
+) -> tuple[ArrayStep | None, int]:
+    """One array step of the runner's active envs.
+
+    On an env failure the runner restarts its envs (or raises:
+    ``runner._on_env_step_failure``) and ``active`` is set again in place: every env,
+    or in episode mode the envs still needed for ``num_episodes`` (``n_done``
+    finished). Returns ``(the step, 0)``, or ``(None, episodes started)`` after a
+    restart.
+    """
+    try:
+        return runner.env.step_arrays(actions, None if active.all() else active), 0
+    except Exception as err:  # noqa: BLE001 - any env error
+        runner._on_env_step_failure(err, explore)
+        active[:] = True
+        if num_episodes is None:
+            return None, len(active)
+        active[num_episodes - n_done :] = False
+        return None, n_done + int(active.sum())
 
 
 def restart_envs_or_raise(runner: Any, err: Exception, explore: bool) -> None:

@@ -44,7 +44,11 @@ from ray.rllib.utils.metrics import (
 
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.qmix.replay import JointEpisode
-from rsp_rllib.env_runners.array_runner import log_sampled_counts, restart_envs_or_raise
+from rsp_rllib.env_runners.array_runner import (
+    log_sampled_counts,
+    restart_envs_or_raise,
+    step_or_restart,
+)
 from rsp_rllib.envs.vector import ArrayObs, ArrayVectorEnv, make_array_env
 from rsp_rllib.metrics import alive_from_infos
 from rsp_rllib.nn.action_selection import random_available
@@ -505,7 +509,6 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         """``_sample``'s loop over an :class:`ArrayVectorEnv`: one array step of all
         (active) envs per iteration. Returns the env steps taken."""
         by_episodes = num_episodes is not None
-        num = len(self._envs)
         env_ts = 0
         while (
             (len(done_episodes) < num_episodes)
@@ -513,16 +516,11 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
             else (env_ts < num_timesteps)
         ):
             actions = self._actions(explore, random_actions, env_ts)
-            try:
-                res = self.env.step_arrays(actions, None if active.all() else active)
-            except Exception as err:  # noqa: BLE001 - any env error
-                self._on_env_step_failure(err, explore)
-                active[:] = True
-                started = num
-                if by_episodes:
-                    missing = num_episodes - len(done_episodes)
-                    active[missing:] = False
-                    started = len(done_episodes) + int(active.sum())
+            res, restarted = step_or_restart(
+                self, actions, active, explore, num_episodes, len(done_episodes)
+            )
+            if res is None:
+                started = restarted
                 continue
             done = res.done
             reset_rows = np.cumsum(done) - 1
