@@ -3,8 +3,9 @@
 Usage: python scripts/beta_table.py RESULTS_DATASET OUT.md
 
 Reads the sweep dataset (``rsp-rllib sweep ... --results RESULTS_DATASET``) with
-``rsp_rllib.sweeps.results.read_results``; per trial its last iteration; mean +- std
-over seeds per (task, algo, beta). Also writes OUT.csv (one row per trial).
+``rsp_rllib.sweeps.results.read_results``; per finished trial its last iteration;
+mean +- std over seeds per (task, algo, beta). Also writes OUT.csv (one row per
+trial).
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ def main(argv: list[str]) -> int:
         print(__doc__, file=sys.stderr)
         return 2
     df = read_results(argv[0])
+    # Trials of a sweep still under way (stopped, to be resumed) are left out.
+    if "trial_complete" in df.columns:
+        done = df.groupby("trial_id")["trial_complete"].transform("max").astype(bool)
+        df = df[done]
     last = df.sort_values("iteration").groupby(["task", "algo", "beta", "seed"]).tail(1)
     evals = (
         df.dropna(subset=["eval_episode_return_mean"])
@@ -68,7 +73,7 @@ def main(argv: list[str]) -> int:
         "# Beta sweep",
         "",
         f"Dataset `{argv[0]}`, written by `python scripts/beta_table.py` "
-        "(results/README.md has the sweep command). Per trial its last iteration "
+        "(results/README.md has the sweep command). Per finished trial its last iteration "
         "(greedy: its last evaluation, 32 episodes); mean +- std over seeds. "
         "Built-in tasks: ideal greedy return 25; SMAX: team return at most 2, "
         "win rate over the 32 greedy episodes (tasks without a won flag: -).",
