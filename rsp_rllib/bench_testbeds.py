@@ -132,11 +132,7 @@ def vector_steps_per_second(
 
         def step(avail):
             res = env.step_arrays((rng.random(avail.shape) * avail).argmax(-1))
-            nxt = res.obs.avail
-            if res.reset is not None:
-                nxt = nxt.copy()
-                nxt[res.done] = res.reset.avail
-            return nxt
+            return res.next_obs().avail
 
         for _ in range(3):
             avail = step(avail)

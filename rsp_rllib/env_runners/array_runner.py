@@ -38,8 +38,8 @@ PPO's value targets do not bootstrap at time limits (MAPPO's own code does the s
 unless ``use_proper_time_limits``).
 
 Everything else (module, weights, state and checkpoints, metrics, episode return
-and length statistics) is RLlib's. ``MAPPOConfig`` uses this runner for the
-``smax/*`` tasks (``env_runners(env_runner_cls=...)`` picks another).
+and length statistics) is RLlib's. ``MAPPOConfig`` uses this runner for every task
+(``config.array_env = False``: RLlib's loop).
 """
 
 from __future__ import annotations
@@ -70,14 +70,22 @@ from ray.rllib.utils.metrics import (
 
 from rsp_rllib import constants as C
 from rsp_rllib.env_runners.batched_metrics import BatchedMetricsEnvRunner
-from rsp_rllib.envs.vector import ArrayObs, ArrayStep, ArrayVectorEnv, make_array_env
+from rsp_rllib.envs.vector import (
+    ArrayObs,
+    ArrayStep,
+    ArrayVectorEnv,
+    alive_won_infos,
+    make_array_env,
+)
 from rsp_rllib.nn.action_selection import random_available
 
 __all__ = [
     "ArrayEnvRunner",
     "log_sampled_counts",
+    "make_runner_array_env",
     "restart_envs_or_raise",
     "step_or_restart",
+    "to_device",
 ]
 
 logger = logging.getLogger(__name__)
@@ -171,33 +179,8 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
         if not self._use_arrays:
             super().make_env()
             return
-        if self.env is not None:
-            try:
-                self.env.close()
-            except Exception as err:  # noqa: BLE001 - closing is best effort
-                logger.warning("closing the previous env failed: %r", err)
-            self.env = None
-        wrapper_config = dict(self.config.env_config or {})
-        self.env = make_array_env(
-            wrapper_config,
-            self.config.num_envs_per_env_runner,
-            workers=getattr(self.config, "env_workers", None),
-            num_env_runners=self.config.num_env_runners or 0,
-        )
-        self.num_envs = self.env.num_envs
-        self._needs_initial_reset = True
+        make_runner_array_env(self)
         self._episodes = None
-        make_callback(
-            "on_environment_created",
-            callbacks_objects=self._callbacks,
-            callbacks_functions=self.config.callbacks_on_environment_created,
-            kwargs=dict(
-                env_runner=self,
-                metrics_logger=self.metrics,
-                env=self.env,
-                env_context=wrapper_config,
-            ),
-        )
 
     def _setup_layout(self) -> None:
         env = self.env
@@ -233,17 +216,10 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
         self._explore_mode = explore
 
     def _infos_of(self, ep: _Episode, s: int) -> dict:
-        ids = self._agent_ids
         if ep.infos is not None:
             return ep.infos[s]
         won = bool(ep.won[s]) if self.env.reports_won else None
-        out = {}
-        for j, aid in enumerate(ids):
-            info = {C.INFO_ALIVE_KEY: bool(ep.alive[s, j])}
-            if won is not None:
-                info[C.INFO_WON_KEY] = won
-            out[aid] = info
-        return out
+        return alive_won_infos(self._agent_ids, ep.alive[s], won)
 
     def _chunk(self, ep: _Episode, t1: int, terminated: bool, truncated: bool):
         """The episode's data from ``ep.t0`` to ``t1`` as a MultiAgentEpisode."""
@@ -300,14 +276,11 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
         )
         return episode.to_numpy() if self.config.episodes_to_numpy else episode
 
-    def _finish(
-        self, i: int, ep: _Episode, terminated: bool, truncated: bool
-    ) -> MultiAgentEpisode:
+    def _finish(self, i: int, ep: _Episode, truncated: bool) -> MultiAgentEpisode:
         # RLlib's runner builds episodes step by step, and its MultiAgentEpisode
         # marks every agent terminated once all agents are done at the same step,
         # truncation included (so PPO does not bootstrap at a time limit). The same
         # episodes here: terminated, and truncated when the env says so.
-        del terminated
         episode = self._chunk(ep, ep.t, True, truncated)
         make_callback(
             "on_episode_end",
@@ -363,7 +336,7 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
             }
         device = self._device
         if device is not None and torch.device(device).type != "cpu":
-            batch = _to_device(batch, device)
+            batch = to_device(batch, device)
         if module.training:
             module.eval()
         with torch.no_grad():
@@ -444,7 +417,6 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
         done_episodes: list[MultiAgentEpisode] = []
         env_ts = 0
         seq_no = self._weights_seq_no
-        n_rows = num * n
         while (
             (len(done_episodes) < num_episodes)
             if by_episodes
@@ -484,11 +456,7 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
                     )
                 env_ts += 1
                 if done[i]:
-                    done_episodes.append(
-                        self._finish(
-                            i, ep, bool(res.terminated[i]), bool(res.truncated[i])
-                        )
-                    )
+                    done_episodes.append(self._finish(i, ep, bool(res.truncated[i])))
                     row = int(reset_rows[i])
                     reset_info = (
                         None if res.reset_infos is None else res.reset_infos[row]
@@ -498,7 +466,7 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
                         active[i] = False
                     else:
                         started += 1
-            self._cur = _next_obs(res)
+            self._cur = res.next_obs()
             if self._recurrent:
                 self._reset_state_rows(done, n)
         chunks: list[MultiAgentEpisode] = []
@@ -514,7 +482,6 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
         log_sampled_counts(
             self.metrics, env_ts, len(done_episodes), self._agent_ids, self._module_id
         )
-        del n_rows
         return done_episodes + chunks
 
     def _reset_state_rows(self, done: np.ndarray, n: int) -> None:
@@ -580,13 +547,37 @@ def restart_envs_or_raise(runner: Any, err: Exception, explore: bool) -> None:
     runner._reset_all(explore)
 
 
-def _next_obs(res: ArrayStep) -> ArrayObs:
-    """What the agents observe next: the step's obs, reset ones where done."""
-    if res.reset is None:
-        return res.obs
-    nxt = res.obs.take(slice(None))
-    nxt.put(np.flatnonzero(res.done), res.reset)
-    return nxt
+def make_runner_array_env(runner: Any) -> None:
+    """Replaces ``runner.env`` with the :func:`make_array_env` of its config (the
+    old one closed) and calls ``on_environment_created``, as RLlib's ``make_env``
+    does for its vector env."""
+    if runner.env is not None:
+        try:
+            runner.env.close()
+        except Exception as err:  # noqa: BLE001 - closing is best effort
+            logger.warning("closing the previous env failed: %r", err)
+        runner.env = None
+    config = runner.config
+    wrapper_config = dict(config.env_config or {})
+    runner.env = make_array_env(
+        wrapper_config,
+        config.num_envs_per_env_runner,
+        workers=getattr(config, "env_workers", None),
+        num_env_runners=config.num_env_runners or 0,
+    )
+    runner.num_envs = runner.env.num_envs
+    runner._needs_initial_reset = True
+    make_callback(
+        "on_environment_created",
+        callbacks_objects=runner._callbacks,
+        callbacks_functions=config.callbacks_on_environment_created,
+        kwargs=dict(
+            env_runner=runner,
+            metrics_logger=runner.metrics,
+            env=runner.env,
+            env_context=wrapper_config,
+        ),
+    )
 
 
 def log_sampled_counts(
@@ -640,7 +631,8 @@ def _check_config(config: Any) -> None:
         )
 
 
-def _to_device(batch: Any, device: Any) -> Any:
+def to_device(batch: Any, device: Any) -> Any:
+    """A nested dict of tensors moved to ``device``."""
     if isinstance(batch, dict):
-        return {k: _to_device(v, device) for k, v in batch.items()}
+        return {k: to_device(v, device) for k, v in batch.items()}
     return batch.to(device)

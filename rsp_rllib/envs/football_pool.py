@@ -293,13 +293,12 @@ class FootballPoolEnv(ArrayVectorEnv):
         return ArrayStep(obs, reward, term, trunc, None, reset, infos, reset_infos)
 
     def close_extras(self, **kwargs: Any) -> None:
-        for w, conn in enumerate(self._conns):
+        for conn in self._conns:
             try:
                 conn.send(("close", None))
             except (BrokenPipeError, EOFError, OSError):
                 pass
             conn.close()
-            del w
         for proc in self._procs:
             proc.join(timeout=5)
             if proc.is_alive():

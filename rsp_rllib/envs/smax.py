@@ -685,7 +685,7 @@ class SMAXVectorEnv(ArrayVectorEnv):
         self._reset_fn, self._step_fn = sim.vector_functions()
         self._keys: Any = None
         self._states: Any = None
-        self._avail: np.ndarray | None = None
+        #: What the agents observe now (their masks check strict actions).
         self._cur: ArrayObs | None = None
         #: Envs whose battle ended in their last step (reset inside it, not
         #: stepped since).
@@ -749,7 +749,6 @@ class SMAXVectorEnv(ArrayVectorEnv):
         self._keys, self._states = new_keys, new_states
         self._fresh = np.zeros(self.num_envs, bool)
         self._cur = o.take(slice(None))
-        self._avail = o.avail
         return o
 
     def step_arrays(
@@ -768,7 +767,7 @@ class SMAXVectorEnv(ArrayVectorEnv):
         bad = ((acts < 0) | (acts >= self.n_actions)) & act_rows[:, None]
         if self.strict_actions and not bad.any():
             taken = np.take_along_axis(
-                self._avail, np.clip(acts, 0, self.n_actions - 1)[..., None], -1
+                self._cur.avail, np.clip(acts, 0, self.n_actions - 1)[..., None], -1
             )[..., 0]
             bad = (taken == 0) & act_rows[:, None]
         if bad.any():
@@ -776,7 +775,7 @@ class SMAXVectorEnv(ArrayVectorEnv):
             raise ValueError(
                 f"Action {int(acts[i, j])} of agent {self.agent_ids[j]!r} in env {i} "
                 f"is not available in {self.scenario!r}: expected one of "
-                f"{np.flatnonzero(self._avail[i, j]).tolist()} (integers in "
+                f"{np.flatnonzero(self._cur.avail[i, j]).tolist()} (integers in "
                 f"[0, {self.n_actions}) whose action_mask entry is 1)."
             )
         self._keys, self._states, out = self._step_fn(
@@ -793,15 +792,11 @@ class SMAXVectorEnv(ArrayVectorEnv):
             still = np.flatnonzero(~act_rows)
             o.put(still, self._cur.take(still))
         self._fresh = np.where(act_rows, done, self._fresh)
-        reset = None
-        cur = o.take(slice(None))
-        if done.any():
-            reset, _ = self._arrays(flat[done, d:])
-            cur.put(np.flatnonzero(done), reset)
-        self._cur = cur
-        self._avail = cur.avail
+        reset = self._arrays(flat[done, d:])[0] if done.any() else None
         team = np.repeat(reward[:, None], n, axis=1)
-        return ArrayStep(o, team, term, trunc, won & act_rows, reset)
+        step = ArrayStep(o, team, term, trunc, won & act_rows, reset)
+        self._cur = step.next_obs().take(slice(None))
+        return step
 
 
 def smax_factory(scenario: str) -> Callable[[dict[str, Any]], ParallelEnv]:

@@ -52,6 +52,7 @@ __all__ = [
     "ArrayStep",
     "ArrayVectorEnv",
     "SequentialArrayEnv",
+    "alive_won_infos",
     "default_workers",
     "make_array_env",
 ]
@@ -125,6 +126,29 @@ class ArrayStep:
     def done(self) -> np.ndarray:
         """bool ``[N]``: the envs whose episode ended this step."""
         return self.terminated | self.truncated
+
+    def next_obs(self) -> ArrayObs:
+        """What the agents observe next: :attr:`obs`, with the reset observation
+        of every env whose episode ended (the same object when none did)."""
+        if self.reset is None:
+            return self.obs
+        nxt = self.obs.take(slice(None))
+        nxt.put(np.flatnonzero(self.done), self.reset)
+        return nxt
+
+
+def alive_won_infos(
+    agent_ids: Sequence[Any], alive: np.ndarray, won: bool | None
+) -> dict[Any, dict]:
+    """One env's ``{agent: {INFO_ALIVE_KEY: alive[j][, INFO_WON_KEY: won]}}``
+    (``won=None``: a task without the flag)."""
+    out = {}
+    for j, aid in enumerate(agent_ids):
+        info = {INFO_ALIVE_KEY: bool(alive[j])}
+        if won is not None:
+            info[INFO_WON_KEY] = won
+        out[aid] = info
+    return out
 
 
 class _SubEnvView(MultiAgentEnv):
@@ -242,13 +266,7 @@ class ArrayVectorEnv(VectorMultiAgentEnv):
         return out
 
     def _infos(self, o: ArrayObs, i: int, won: bool | None) -> dict[Any, dict]:
-        out = {}
-        for j, aid in enumerate(self.agent_ids):
-            info = {INFO_ALIVE_KEY: bool(o.alive[i, j])}
-            if won is not None:
-                info[INFO_WON_KEY] = won
-            out[aid] = info
-        return out
+        return alive_won_infos(self.agent_ids, o.alive[i], won)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """RLlib's vector reset: ``([obs dict per env], [infos dict per env])``."""
@@ -394,9 +412,11 @@ class SequentialArrayEnv(ArrayVectorEnv):
         if o.state is not None:
             o.state[row] = obs[self.agent_ids[0]][STATE_KEY]
 
-    @staticmethod
-    def _alive(infos: dict) -> list[bool]:
-        return [bool(info.get(INFO_ALIVE_KEY, True)) for info in infos.values()]
+    def _alive(self, infos: dict) -> list[bool]:
+        """Each agent's ``INFO_ALIVE_KEY`` (True where the task reports none)."""
+        return [
+            bool(infos.get(a, {}).get(INFO_ALIVE_KEY, True)) for a in self.agent_ids
+        ]
 
     def reset_arrays(self, seed: int | Sequence[int] | None = None) -> ArrayObs:
         """As :meth:`ArrayVectorEnv.reset_arrays`; ``seed`` may also be one seed
@@ -416,9 +436,7 @@ class SequentialArrayEnv(ArrayVectorEnv):
         for i, env in enumerate(self.sub_envs):
             obs, infos = env.reset(seed=seeds[i])
             self._write(self._obs, i, i, obs, "at reset")
-            self._obs.alive[i] = [
-                bool(infos.get(a, {}).get(INFO_ALIVE_KEY, True)) for a in self.agent_ids
-            ]
+            self._obs.alive[i] = self._alive(infos)
             infos_l.append(infos)
         self._steps[:] = 0
         self._reset_infos = infos_l
@@ -467,9 +485,7 @@ class SequentialArrayEnv(ArrayVectorEnv):
                         out.avail[i, j] = obs[aid][ACTION_MASK_KEY]
                 if out.state is not None:
                     out.state[i] = next(iter(obs.values()))[STATE_KEY]
-            out.alive[i] = [
-                bool(infos.get(a, {}).get(INFO_ALIVE_KEY, True)) for a in self.agent_ids
-            ]
+            out.alive[i] = self._alive(infos)
             reward[i] = [rew.get(a, 0.0) for a in self.agent_ids]
             term[i], trunc[i] = te_all, tr_all
             infos_l.append(infos)
@@ -484,16 +500,11 @@ class SequentialArrayEnv(ArrayVectorEnv):
             reset = self._obs.take(idx)
             for row, (i, obs0, infos0) in enumerate(resets):
                 self._write(reset, row, i, obs0, "at reset")
-                reset.alive[row] = [
-                    bool(infos0.get(a, {}).get(INFO_ALIVE_KEY, True))
-                    for a in self.agent_ids
-                ]
+                reset.alive[row] = self._alive(infos0)
             reset_infos = [r[2] for r in resets]
-        self._obs = out.take(slice(None))
-        if reset is not None:
-            self._obs.put(np.flatnonzero(term | trunc), reset)
-        won = None
-        return ArrayStep(out, reward, term, trunc, won, reset, infos_l, reset_infos)
+        step = ArrayStep(out, reward, term, trunc, None, reset, infos_l, reset_infos)
+        self._obs = step.next_obs().take(slice(None))
+        return step
 
     def close_extras(self, **kwargs: Any) -> None:
         for env in getattr(self, "sub_envs", []):

@@ -74,7 +74,9 @@ def test_registered_with_agent_counts_and_extra():
 
 def test_missing_jaxmarl_names_the_extra(monkeypatch):
     # A None entry in sys.modules makes `import jaxmarl` raise ImportError, as on a
-    # machine without the extra.
+    # machine without the extra; simulators compiled by earlier tests of this process
+    # are cached, so start without them too.
+    smax_mod._simulator.cache_clear()
     monkeypatch.setitem(sys.modules, "jaxmarl", None)
     with pytest.raises(smax_mod.SMAXMissingError, match=r"rsp_rllib\[smax\]"):
         make_parallel_env(TASK)

@@ -46,10 +46,12 @@ from rsp_rllib import constants as C
 from rsp_rllib.algorithms.qmix.replay import JointEpisode
 from rsp_rllib.env_runners.array_runner import (
     log_sampled_counts,
+    make_runner_array_env,
     restart_envs_or_raise,
     step_or_restart,
+    to_device,
 )
-from rsp_rllib.envs.vector import ArrayObs, ArrayVectorEnv, make_array_env
+from rsp_rllib.envs.vector import ArrayObs, ArrayVectorEnv, alive_won_infos
 from rsp_rllib.metrics import alive_from_infos
 from rsp_rllib.nn.action_selection import random_available
 
@@ -143,31 +145,7 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         if not _array_task(self.config):
             super().make_env()
             return
-        if self.env is not None:
-            try:
-                self.env.close()
-            except Exception as err:  # noqa: BLE001 - closing is best effort
-                logger.warning("closing the previous env failed: %r", err)
-            self.env = None
-        self.env = make_array_env(
-            dict(self.config.env_config or {}),
-            self.config.num_envs_per_env_runner,
-            workers=getattr(self.config, "env_workers", None),
-            num_env_runners=self.config.num_env_runners or 0,
-        )
-        self.num_envs = self.env.num_envs
-        self._needs_initial_reset = True
-        make_callback(
-            "on_environment_created",
-            callbacks_objects=self._callbacks,
-            callbacks_functions=self.config.callbacks_on_environment_created,
-            kwargs=dict(
-                env_runner=self,
-                metrics_logger=self.metrics,
-                env=self.env,
-                env_context=self.config.env_config,
-            ),
-        )
+        make_runner_array_env(self)
 
     def _setup_layout(self) -> None:
         self._envs = [] if self.env is None else list(self.env.envs)
@@ -251,14 +229,8 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         self._cur_avail[i] = ro.avail[where]
 
     def _array_infos(self, o: ArrayObs, row: int, won: bool) -> dict:
-        info_won = won if self.env.reports_won else None
-        out = {}
-        for j, aid in enumerate(self._agent_ids):
-            info = {C.INFO_ALIVE_KEY: bool(o.alive[row, j])}
-            if info_won is not None:
-                info[C.INFO_WON_KEY] = info_won
-            out[aid] = info
-        return out
+        won_flag = won if self.env.reports_won else None
+        return alive_won_infos(self._agent_ids, o.alive[row], won_flag)
 
     def _start_array_episode(self, i: int, o: ArrayObs, row: int, infos: Any) -> None:
         ro = self._rollouts[i]
@@ -390,7 +362,7 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         }
         device = self._device
         if device is not None and torch.device(device).type != "cpu":
-            batch = _to_device(batch, device)
+            batch = to_device(batch, device)
         # TorchRLModule.forward_exploration / forward_inference only wrap these in
         # eval mode, walking every submodule twice per call; this runner's module
         # never trains, so it is put in eval mode once.
@@ -430,25 +402,44 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
         ):
             self._reset_all(explore)
         num = len(self._envs)
-        ids = self._agent_ids
         active = np.ones(num, bool)
         started = 0
         if by_episodes:
             active[num_episodes:] = False
             started = int(active.sum())
         done_episodes: list[JointEpisode] = []
+        loop = self._array_loop if self._array else self._env_loop
+        env_ts = loop(
+            explore,
+            random_actions,
+            num_episodes,
+            num_timesteps,
+            active,
+            started,
+            done_episodes,
+        )
+        if by_episodes:
+            self._rollouts = None  # All envs finished; reset on the next call.
+        self._steps_since_sync += env_ts
+        self._log_sample_metrics(env_ts, len(done_episodes))
+        return done_episodes
+
+    def _env_loop(
+        self,
+        explore: bool,
+        random_actions: bool,
+        num_episodes: int | None,
+        num_timesteps: int | None,
+        active: np.ndarray,
+        started: int,
+        done_episodes: list[JointEpisode],
+    ) -> int:
+        """``_sample``'s loop over RLlib's vector env: each active env stepped with
+        its own dict call. Returns the env steps taken."""
+        by_episodes = num_episodes is not None
+        ids = self._agent_ids
         env_ts = 0
-        if self._array:
-            env_ts = self._array_loop(
-                explore,
-                random_actions,
-                num_episodes,
-                num_timesteps,
-                active,
-                started,
-                done_episodes,
-            )
-        while not self._array and (
+        while (
             (len(done_episodes) < num_episodes)
             if by_episodes
             else (env_ts < num_timesteps)
@@ -490,11 +481,7 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
                         self._reset_env(i, None)
                 else:
                     self._write_obs(i, obs, t + 1)
-        if by_episodes:
-            self._rollouts = None  # All envs finished; reset on the next call.
-        self._steps_since_sync += env_ts
-        self._log_sample_metrics(env_ts, len(done_episodes))
-        return done_episodes
+        return env_ts
 
     def _array_loop(
         self,
@@ -574,9 +561,3 @@ def _array_task(config: Any) -> bool:
         return False
     task = str((config.env_config or {}).get("env", ""))
     return task.startswith(("smax/", "grf/"))
-
-
-def _to_device(batch: Any, device: Any) -> Any:
-    if isinstance(batch, dict):
-        return {k: _to_device(v, device) for k, v in batch.items()}
-    return batch.to(device)
