@@ -226,6 +226,7 @@ class ArrayVectorEnv(VectorMultiAgentEnv):
         self.envs = [_SubEnvView(self) for _ in range(self.num_envs)]
         self._autoreset: np.ndarray = np.zeros(self.num_envs, bool)
         self._pending: ArrayObs | None = None
+        self._pending_infos: list[dict] | None = None
 
     # -- the array API -------------------------------------------------------------
     def reset_arrays(self, seed: int | None = None) -> ArrayObs:
@@ -274,6 +275,7 @@ class ArrayVectorEnv(VectorMultiAgentEnv):
         o = self.reset_arrays(seed)
         self._autoreset[:] = False
         self._pending = None
+        self._pending_infos = None
         given = self.reset_infos()
         won = False if self.reports_won else None
         infos = [
@@ -307,7 +309,7 @@ class ArrayVectorEnv(VectorMultiAgentEnv):
             acts[i] = [a[aid] for aid in self.agent_ids]
         # Envs waiting for their "next step" reset were reset inside the previous
         # call already; they step nothing now (their actions are ignored).
-        pending = self._pending
+        pending, pending_infos = self._pending, self._pending_infos
         waiting = self._autoreset.copy()
         res = self.step_arrays(acts, ~waiting) if not waiting.all() else None
         obs_l, rew_l, term_l, trunc_l, info_l = [], [], [], [], []
@@ -318,7 +320,11 @@ class ArrayVectorEnv(VectorMultiAgentEnv):
         for i in range(self.num_envs):
             if waiting[i]:
                 obs_l.append(self._dicts(pending, w))
-                info_l.append(self._infos(pending, w, won0))
+                info_l.append(
+                    pending_infos[w]
+                    if pending_infos is not None
+                    else self._infos(pending, w, won0)
+                )
                 rew_l.append(dict(zero))
                 term_l.append(dict(not_done))
                 trunc_l.append(dict(not_done))
@@ -338,10 +344,10 @@ class ArrayVectorEnv(VectorMultiAgentEnv):
         # Keep this step's resets for the next call; envs that were waiting and not
         # stepped now are no longer waiting.
         if res is not None and res.reset is not None:
-            self._pending = res.reset
+            self._pending, self._pending_infos = res.reset, res.reset_infos
             self._autoreset = res.done & ~waiting
         else:
-            self._pending = None
+            self._pending, self._pending_infos = None, None
             self._autoreset[:] = False
         return obs_l, rew_l, term_l, trunc_l, info_l
 

@@ -177,6 +177,40 @@ def test_agents_that_leave_early_get_a_clear_error():
             env.step_arrays(np.zeros((2, len(env.agent_ids)), np.int64))
 
 
+def test_dict_api_matches_rllibs_sync_vector_env():
+    """RLlib's vector-env dict API over the sequential array env ("next_step"
+    autoreset) gives what SyncVectorMultiAgentEnv gives, the envs' own infos of the
+    reset steps included."""
+    from ray.rllib.env.vector.sync_vector_multi_agent_env import (
+        SyncVectorMultiAgentEnv,
+    )
+
+    from rsp_rllib.envs import RSPMultiAgentEnv
+
+    config = {"env": TASK, "env_config": {}, "with_state": True}
+    ours = SequentialArrayEnv(config, 2)
+    theirs = SyncVectorMultiAgentEnv(
+        [lambda: RSPMultiAgentEnv(dict(config)) for _ in range(2)]
+    )
+    o1, i1 = ours.reset(seed=1)
+    o2, i2 = theirs.reset(seed=1)
+    assert i1 == list(i2)
+    resets = 0
+    for _ in range(60):
+        actions = [{aid: 0 for aid in ours.agent_ids} for _ in range(2)]
+        o1, r1, t1, u1, i1 = ours.step(actions)
+        o2, r2, t2, u2, i2 = theirs.step(actions)
+        for env in range(2):
+            assert r1[env] == pytest.approx(r2[env])
+            assert t1[env] == t2[env] and u1[env] == u2[env]
+            assert i1[env] == i2[env]
+            for aid in o1[env]:
+                for key in o1[env][aid]:
+                    np.testing.assert_array_equal(o1[env][aid][key], o2[env][aid][key])
+            resets += int(u1[env]["__all__"])
+    assert resets >= 2
+
+
 def test_num_envs_is_checked():
     with pytest.raises(ValueError, match="num_envs must be an int >= 1, got 0"):
         SequentialArrayEnv({"env": TASK}, 0)
