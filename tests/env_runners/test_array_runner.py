@@ -227,3 +227,22 @@ def test_mappo_trains_on_it(ray_start, trunk):
         assert C.PREF_LOSS in result["learners"][C.SHARED_MODULE_ID]
     finally:
         algo.stop()
+
+
+def test_bad_dict_api_and_seed_inputs_are_named():
+    env = SequentialArrayEnv({"env": TASK}, 2)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"needs one action dict per env \(2\), got 1"):
+        env.step([{aid: 0 for aid in env.agent_ids}])
+    partial = {env.agent_ids[0]: 0}
+    with pytest.raises(ValueError, match=r"env 1 got no action for agents \['agent_1'"):
+        env.step([{aid: 0 for aid in env.agent_ids}, partial])
+    with pytest.raises(ValueError, match=r"needs one seed per env \(2\), got 3"):
+        env.reset_arrays([1, 2, 3])
+
+
+def test_bench_refuses_an_unknown_sampling_path():
+    from rsp_rllib.bench import throughput
+
+    with pytest.raises(ValueError, match=r"unknown path 'fast'; expected one of"):
+        throughput([TASK], ["mappo"], (0,), 1, 0, paths=("fast",))

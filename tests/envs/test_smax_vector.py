@@ -161,6 +161,12 @@ def test_bad_settings_are_named(kwargs, match):
         SMAXVectorEnv(SCENARIO, **kwargs)
 
 
+def test_bad_wrapper_config_is_named():
+    config = {"env": f"smax/{SCENARIO}", "with_state": "yes"}
+    with pytest.raises(ValueError, match="with_state must be True, False or 'auto'"):
+        SMAXVectorEnv.from_wrapper_config(config, 2)
+
+
 def test_bad_actions_are_named():
     vec = SMAXVectorEnv(SCENARIO, 2, strict_actions=True)
     with pytest.raises(RuntimeError, match="reset_arrays"):
