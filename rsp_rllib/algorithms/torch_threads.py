@@ -21,11 +21,41 @@ MAX_DEFAULT_LEARNER_THREADS = 2
 
 
 def usable_cpus() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    """CPUs this process may use.
+
+    Its affinity mask where the OS has one, and inside a Ray worker (a Tune
+    trial, an env runner, a learner actor) at most the CPUs Ray granted it: the
+    trials of a sweep share a node's cores, and each trial taking every core for
+    its learner's threads oversubscribes them (measured on 2 cores: two QMIX-RSP
+    trials side by side with 2 learner threads each ran 4.8x slower than with 1).
+    """
     try:
-        return len(os.sched_getaffinity(0))
+        cpus = len(os.sched_getaffinity(0))
     except AttributeError:  # Not on Linux.
-        return os.cpu_count() or 1
+        cpus = os.cpu_count() or 1
+    granted = ray_granted_cpus()
+    if granted is not None:
+        cpus = min(cpus, granted)
+    return max(1, cpus)
+
+
+def ray_granted_cpus() -> int | None:
+    """Whole CPUs Ray granted this worker process; None in a driver or without Ray.
+
+    An actor that asked for 0 CPUs (or a fraction) counts as 1.
+    """
+    import sys
+
+    if "ray" not in sys.modules:  # Never import Ray just to ask.
+        return None
+    import ray
+
+    if not ray.is_initialized():
+        return None
+    context = ray.get_runtime_context()
+    if context.worker.mode != ray.WORKER_MODE:
+        return None
+    return max(1, int(context.get_assigned_resources().get("CPU", 0)))
 
 
 def default_learner_threads(busy: int = 0) -> int:

@@ -86,6 +86,25 @@ def test_default_learner_threads(monkeypatch):
     assert TT.default_learner_threads(busy=4) == 1  # Never below one.
 
 
+def _granted_and_threads() -> tuple[int | None, int]:
+    return TT.ray_granted_cpus(), TT.default_learner_threads()
+
+
+def test_a_ray_worker_counts_only_the_cpus_it_was_granted(ray_start):
+    """Side-by-side trials of a sweep: each trial's learner stays within its CPUs."""
+    import ray
+
+    # The driver is not a worker: its own CPUs (on the 2-CPU test node).
+    assert TT.ray_granted_cpus() is None
+    remote = ray.remote(_granted_and_threads)
+    one = ray.get(remote.options(num_cpus=1).remote())
+    two = ray.get(remote.options(num_cpus=2).remote())
+    none = ray.get(remote.options(num_cpus=0).remote())
+    assert one == (1, 1)
+    assert two == (2, min(2, len(TT.os.sched_getaffinity(0))))
+    assert none == (1, 1)  # A 0-CPU task still runs on one.
+
+
 def test_torch_threads_restores_the_count():
     before = torch.get_num_threads()
     with TT.torch_threads(2):
