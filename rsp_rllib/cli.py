@@ -137,7 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--trunk",
         choices=("mlp", "gru"),
         default=None,
-        help="actor trunk of MAPPO variants (default mlp)",
+        help="MAPPO variants: mlp = feed-forward MAPPO, gru = rMAPPO (GRU actor "
+        "and critic, Huber value loss with clipping, death masking); default gru "
+        "on smax/ and grf/ tasks, mlp elsewhere",
     )
     t.add_argument(
         "--checkpoint-every",

@@ -51,6 +51,9 @@ REL_SPREAD = "rsp_rel_spread"
 PREF_TARGET = "rsp_pref_target"
 #: float32 [B], the threshold tau in force when the target was computed.
 PREF_TAU = "rsp_pref_tau"
+#: bool [B], whether the row's agent was alive when it observed (``INFO_ALIVE_KEY``;
+#: True for tasks that report none): MAPPO's death masking (train batch only).
+ACTIVE = "rsp_active"
 
 # ---------------------------------------------------------------------------
 # Forward-pass outputs added by the RSP module.

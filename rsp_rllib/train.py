@@ -200,6 +200,17 @@ def default_num_env_runners(config: Any) -> int:
     return 0
 
 
+#: [decision] Task families whose MAPPO runs are rMAPPO (GRU actor and critic,
+#: Huber value loss with clipping, death masking), as the paper's MAPPO baselines
+#: on SMAC-like and GRF tasks (RSP.md, Base methods); feed-forward MAPPO elsewhere.
+RECURRENT_MAPPO_FAMILIES = ("smax", "grf")
+
+
+def default_mappo_trunk(env: str) -> str:
+    """ "gru" (rMAPPO) for a task of ``RECURRENT_MAPPO_FAMILIES``, else "mlp"."""
+    return "gru" if env.split("/", 1)[0] in RECURRENT_MAPPO_FAMILIES else "mlp"
+
+
 def build_config(
     *,
     algo: str,
@@ -229,7 +240,8 @@ def build_config(
             None = ``default_num_env_runners``).
         num_envs_per_env_runner: Vectorized envs per runner (None = the default).
         eval_every_steps: Greedy evaluation interval in env steps (None = off).
-        trunk: Actor trunk of MAPPO variants ("mlp" / "gru"; None = the default).
+        trunk: MAPPO variants: "mlp" (feed-forward MAPPO) or "gru" (rMAPPO:
+            ``MAPPOConfig.recurrent()``); None = ``default_mappo_trunk(env)``.
 
     Returns:
         The ``AlgorithmConfig`` (not built).
@@ -238,10 +250,10 @@ def build_config(
     if beta is not None and not variant.uses_beta:
         raise ValueError(f"--beta applies to RSP variants only, not {algo!r}")
     config = variant.build(beta).task(env, env_config).debugging(seed=seed)
-    if trunk is not None:
-        if not hasattr(config, "network"):
-            raise ValueError(f"--trunk applies to MAPPO variants only, not {algo!r}")
-        config.network(trunk=trunk)
+    if trunk is not None and not hasattr(config, "recurrent"):
+        raise ValueError(f"--trunk applies to MAPPO variants only, not {algo!r}")
+    if hasattr(config, "recurrent") and (trunk or default_mappo_trunk(env)) == "gru":
+        config.recurrent()
     if num_env_runners is None:
         num_env_runners = default_num_env_runners(config)
     config.env_runners(num_env_runners=num_env_runners)
@@ -394,8 +406,11 @@ def _run(
             ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False)
     if verbose:
         source = global_state_source(config)
+        kind = ""
+        if hasattr(config, "is_recurrent"):
+            kind = " (rMAPPO)" if config.is_recurrent else " (feed-forward)"
         print(
-            f"{algo} on {env}: {num_env_runners} remote env runner(s), "
+            f"{algo}{kind} on {env}: {num_env_runners} remote env runner(s), "
             f"{steps} env steps"
             + ("" if source is None else f", global state from {source}"),
             flush=True,
@@ -472,6 +487,12 @@ def _run(
         "env_config": env_config or {},
         "seed": seed,
         "beta": eff_beta,
+        # MAPPO variants: "rMAPPO" or "feed-forward"; None for QMIX variants.
+        "mappo_variant": (
+            None
+            if not hasattr(config, "is_recurrent")
+            else ("rMAPPO" if config.is_recurrent else "feed-forward")
+        ),
         "env_steps": int(last["env_steps"] or 0),
         "iterations": len(rows),
         "episode_return_mean": last["episode_return_mean"],

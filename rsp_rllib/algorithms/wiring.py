@@ -12,7 +12,11 @@ from typing import Any
 from ray.rllib.env.env_context import EnvContext
 
 from rsp_rllib.algorithms.rsp_options import RSPOptions
-from rsp_rllib.connectors import AgentIndexConnector, PreferenceTargetConnector
+from rsp_rllib.connectors import (
+    ActiveMaskConnector,
+    AgentIndexConnector,
+    PreferenceTargetConnector,
+)
 
 
 def _as_list(pieces: Any) -> list:
@@ -43,15 +47,20 @@ class LearnerFactory:
         agent_ids: Sequence[Any],
         rsp: RSPOptions | None,
         user: Callable | None = None,
+        *,
+        active_mask: bool = False,
     ) -> None:
         self.agent_ids = list(agent_ids)
         self.rsp = rsp
         self.user = user
+        self.active_mask = active_mask
 
     def __call__(self, input_observation_space=None, input_action_space=None) -> list:
         pieces = [
             AgentIndexConnector(agent_ids=self.agent_ids, as_learner_connector=True)
         ]
+        if self.active_mask:
+            pieces.append(ActiveMaskConnector())
         if self.rsp is not None and self.rsp.gate == "learned":
             # RSPPPOTorchLearner.build() then gives it the core of the learner's
             # own (per trial resolved, where Tune searched them) RSP options.

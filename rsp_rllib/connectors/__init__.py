@@ -1,6 +1,13 @@
-"""ConnectorV2 pieces: agent index and RSP's preference target."""
+"""ConnectorV2 pieces: agent index, RSP's preference target, rMAPPO's extras."""
 
+from rsp_rllib.connectors.active_mask import ActiveMaskConnector
 from rsp_rllib.connectors.agent_index import AgentIndexConnector
+from rsp_rllib.connectors.mappo_advantages import MAPPOAdvantages
 from rsp_rllib.connectors.preference_target import PreferenceTargetConnector
 
-__all__ = ["AgentIndexConnector", "PreferenceTargetConnector"]
+__all__ = [
+    "ActiveMaskConnector",
+    "AgentIndexConnector",
+    "MAPPOAdvantages",
+    "PreferenceTargetConnector",
+]

@@ -19,7 +19,9 @@ agent's index arrives as the batch column ``rsp_agent_index`` (added by
 ``model_config`` keys (all optional except ``n_agents`` where the agent index is
 used): ``n_agents``, ``hidden`` (default [64, 64]), ``activation`` ("tanh"),
 ``agent_id_onehot`` (bool), ``critic_input`` ("obs" or "state"), ``critic_hidden``,
-and for RSP ``gate`` ("learned" | "none"), ``gate_hidden`` ([32]),
+``critic_trunk`` ("mlp"; "gru" = rMAPPO's recurrent critic, fc -> GRU -> linear,
+its state ``h_critic`` carried by the env runner like the actor's; needs
+``trunk="gru"``), and for RSP ``gate`` ("learned" | "none"), ``gate_hidden`` ([32]),
 ``share_trunk`` (bool), ``individual_hidden`` (None, an int for every layer, or
 widths), ``individual_trunk`` (None: same kind as ``trunk``; "mlp": feed-forward
 even beside a GRU trunk; "gru" only with ``trunk="gru"``).
@@ -63,13 +65,14 @@ _DEFAULTS: dict[str, Any] = {
     "individual_hidden": None,  # None: same as "hidden".
     "individual_trunk": None,  # None: same as "trunk".
     "trunk": "mlp",  # "mlp" or "gru" (fc -> GRU, a stateful module).
+    "critic_trunk": "mlp",  # "mlp" or "gru" (rMAPPO's recurrent critic).
     "value_norm": False,  # MAPPO's ValueNorm: the critic predicts normalized values.
 }
 _RLLIB_MODEL_KEYS = {f.name for f in dataclasses.fields(DefaultModelConfig)}
 _GATES = ("learned", "none")
 _TRUNKS = ("mlp", "gru")
 #: Keys of the recurrent state (``Columns.STATE_IN`` / ``STATE_OUT``).
-H_SHARED, H_INDIVIDUAL = "h_shared", "h_individual"
+H_SHARED, H_INDIVIDUAL, H_CRITIC = "h_shared", "h_individual", "h_critic"
 _CRITIC_INPUTS = ("obs", "state")
 
 
@@ -129,6 +132,22 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
                 f"{cfg['hidden']}"
             )
         self.recurrent = cfg["trunk"] == "gru"
+        if cfg["critic_trunk"] not in _TRUNKS:
+            raise ValueError(
+                f"critic_trunk must be one of {_TRUNKS}, got {cfg['critic_trunk']!r}"
+            )
+        self.recurrent_critic = cfg["critic_trunk"] == "gru"
+        if self.recurrent_critic and not self.recurrent:
+            raise ValueError(
+                "critic_trunk='gru' needs a recurrent module (trunk='gru'): the GRU "
+                "critic trains on the actor's sequences; got trunk="
+                f"{cfg['trunk']!r}"
+            )
+        if self.recurrent_critic and len(cfg["critic_hidden"] or cfg["hidden"]) > 2:
+            raise ValueError(
+                "critic_trunk='gru' takes critic_hidden=[fc_width] or [fc_width, "
+                f"gru_width], got {cfg['critic_hidden']}"
+            )
         self.cfg = cfg
         spaces = parse_agent_spaces(
             self.observation_space, self.action_space, type(self).__name__
@@ -170,9 +189,14 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
         self.register_buffer("vn_mean", torch.zeros(()))
         self.register_buffer("vn_mean_sq", torch.zeros(()))
         self.register_buffer("vn_debias", torch.zeros(()))
-        self.critic = MLP(
-            critic_in, cfg["critic_hidden"], 1, activation=cfg["activation"]
-        )
+        if self.recurrent_critic:
+            self.critic = _RecurrentCritic(
+                critic_in, cfg["critic_hidden"], activation=cfg["activation"]
+            )
+        else:
+            self.critic = MLP(
+                critic_in, cfg["critic_hidden"], 1, activation=cfg["activation"]
+            )
         self._build_policy()
 
     # -- subclasses -------------------------------------------------------------
@@ -226,7 +250,10 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
         """Zero GRU states (one per recurrent trunk); empty for MLP trunks."""
         if not self.recurrent:
             return {}
-        return {k: torch.zeros(w) for k, w in self._state_widths().items()}
+        widths = dict(self._state_widths())
+        if self.recurrent_critic:
+            widths[H_CRITIC] = self.critic.out_dim
+        return {k: torch.zeros(w) for k, w in widths.items()}
 
     def _state_widths(self) -> dict[str, int]:
         return {}
@@ -237,6 +264,11 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
         out = {Columns.ACTION_DIST_INPUTS: logits}
         if Columns.STATE_OUT in extra:
             out[Columns.STATE_OUT] = extra[Columns.STATE_OUT]
+        if self.recurrent_critic:
+            # The env runner carries the critic's state too, so that the learner's
+            # sequences start from it (as rMAPPO's buffer stores rnn_states_critic).
+            _, h = self.critic(self._critic_input(batch), self._critic_state(batch))
+            out[Columns.STATE_OUT] = {**out[Columns.STATE_OUT], H_CRITIC: h}
         return out
 
     @override(RLModule)
@@ -268,15 +300,35 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
     ) -> torch.Tensor:
         """Values in reward units ``[B]`` (``[B, T]`` for GRU trunks); with
         ``value_norm`` the critic's output is de-normalized with the running stats."""
-        if self.cfg["critic_input"] == "state":
-            x = batch[Columns.OBS][C.STATE_KEY]
-        else:
-            x = self._obs(batch)
-        v = self.critic(x).squeeze(-1)
+        v = self.critic_output(batch)
         if self.cfg["value_norm"]:
             mean, std = self.value_norm_stats()
             v = v * std + mean
         return v
+
+    def critic_output(self, batch: dict[str, Any]) -> torch.Tensor:
+        """The critic's own output ``[B]`` / ``[B, T]``: normalized values with
+        ``value_norm`` (what rMAPPO clips), reward units otherwise."""
+        x = self._critic_input(batch)
+        if self.recurrent_critic:
+            return self.critic(x, self._critic_state(batch))[0]
+        return self.critic(x).squeeze(-1)
+
+    def _critic_input(self, batch: dict[str, Any]) -> torch.Tensor:
+        if self.cfg["critic_input"] == "state":
+            return batch[Columns.OBS][C.STATE_KEY]
+        return self._obs(batch)
+
+    def _critic_state(self, batch: dict[str, Any]) -> torch.Tensor:
+        state = batch.get(Columns.STATE_IN) or {}
+        if H_CRITIC not in state:
+            raise KeyError(
+                f"{type(self).__name__}: a recurrent critic needs "
+                f"batch[{Columns.STATE_IN!r}][{H_CRITIC!r}] (the critic's GRU state "
+                "at each sequence start), got keys "
+                f"{sorted(state)}"
+            )
+        return state[H_CRITIC]
 
 
 class SharedPolicyModule(MultiAgentActorCriticModule):
@@ -475,6 +527,25 @@ class _GRU(torch.nn.Module):
             )
         y, h = self.gru(x, h0.unsqueeze(0).contiguous())
         return y, h.squeeze(0)
+
+
+class _RecurrentCritic(torch.nn.Module):
+    """rMAPPO's critic: ``fc -> act -> GRU -> linear`` (one value per step).
+
+    ``forward(x [B, T, in], h0 [B, H]) -> (values [B, T], h_T [B, H])``.
+    """
+
+    def __init__(self, in_dim: int, hidden: list[int], *, activation: str) -> None:
+        super().__init__()
+        self.fc = MLP(in_dim, [], hidden[0], out_gain=math.sqrt(2))
+        self.act = activation_class(activation)()
+        self.gru = _GRU(hidden[0], hidden[-1])
+        self.out = MLP(hidden[-1], [], 1)
+        self.out_dim = hidden[-1]
+
+    def forward(self, x: torch.Tensor, h0: torch.Tensor):
+        y, h = self.gru(self.act(self.fc(x)), h0)
+        return self.out(y).squeeze(-1), h
 
 
 class _SharedNet(torch.nn.Module):

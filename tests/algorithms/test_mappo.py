@@ -52,12 +52,14 @@ def test_every_variant_trains_and_reports_metrics(ray_start, name):
         assert learner[C.PREF_TAU_MEAN] > 0
 
 
-@pytest.mark.parametrize("trunk", ["mlp", "gru"])
+@pytest.mark.parametrize("trunk", ["mlp", "gru", "rmappo"])
 def test_train_batch_logp_matches_sampling_logp(ray_start, trunk):
     """Every column the module reads lines up with the rows it was sampled for."""
-    config = small(
-        MAPPOConfig().task("builtin/distinct_roles").rsp().network(trunk=trunk)
-    )
+    config = MAPPOConfig().task("builtin/distinct_roles").rsp()
+    if trunk == "rmappo":
+        config = small(config.recurrent())
+    else:
+        config = small(config.network(trunk=trunk))
     algo = config.build_algo()
     try:
         runner = algo.env_runner
@@ -80,7 +82,7 @@ def test_train_batch_logp_matches_sampling_logp(ray_start, trunk):
         mask = batch[Columns.LOSS_MASK]
         diff = (logp - batch[Columns.ACTION_LOGP])[mask].abs().max().item()
         assert diff < 1e-4
-        if trunk == "gru":
+        if trunk != "mlp":
             assert logp.dim() == 2  # [B, T]: sequences of max_seq_len steps.
         result = algo.train()  # And a full PPO update on it.
         assert C.PREF_LOSS in result["learners"][C.SHARED_MODULE_ID]

@@ -9,6 +9,7 @@ actor for RSP's revised shared policy and adds beta * L_pre to the loss.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from ray.rllib.algorithms.algorithm_config import NotProvided
@@ -80,8 +81,14 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         self.centralized_critic = True
         self.hidden = [64, 64]
         self.trunk = "mlp"
+        self.critic_trunk = "mlp"
         self.value_norm = True
         self.max_seq_len = 20
+        # rMAPPO's value loss and death masking (off: RLlib's PPO loss).
+        self.value_loss = "mse"
+        self.value_clip: float | None = None
+        self.huber_delta = 10.0
+        self.death_masking = False
 
     def _needs_state(self) -> bool:
         return self.centralized_critic
@@ -117,6 +124,7 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         *,
         hidden: list[int] = NotProvided,
         trunk: str = NotProvided,
+        critic_trunk: str = NotProvided,
         max_seq_len: int = NotProvided,
         value_norm: bool = NotProvided,
     ) -> MAPPOConfig:
@@ -126,12 +134,19 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             hidden: Hidden widths (actor trunks and critic). With ``trunk="gru"``:
                 ``[fc_width]`` or ``[fc_width, gru_width]``.
             trunk: "mlp", or "gru" (fc -> GRU actor trunks; a stateful module
-                trained on sequences of ``max_seq_len`` steps). The critic stays an
-                MLP on the global state.
+                trained on sequences of ``max_seq_len`` steps).
+            critic_trunk: "mlp" (an MLP on the global state), or "gru" (rMAPPO's
+                fc -> GRU critic; needs ``trunk="gru"``).
             max_seq_len: Training sequence length of a GRU trunk.
             value_norm: MAPPO's value normalisation (the critic predicts values
                 normalized by running statistics of the value targets).
         """
+        if critic_trunk is not NotProvided:
+            if critic_trunk not in ("mlp", "gru"):
+                raise ValueError(
+                    f"critic_trunk must be 'mlp' or 'gru', got {critic_trunk!r}"
+                )
+            self.critic_trunk = critic_trunk
         if hidden is not NotProvided:
             if not hidden or any(int(w) < 1 for w in hidden):
                 raise ValueError(f"hidden must be positive widths, got {hidden!r}")
@@ -150,6 +165,78 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             self.value_norm = bool(value_norm)
         return self
 
+    def value_function(
+        self,
+        *,
+        loss: str = NotProvided,
+        clip: float | None = NotProvided,
+        huber_delta: float = NotProvided,
+    ) -> MAPPOConfig:
+        """The critic's loss: RLlib's PPO value loss, or rMAPPO's (Yu et al. 2022).
+
+        Args:
+            loss: "mse" (squared error) or "huber" (rMAPPO's default, on the
+                normalized values with value normalisation).
+            clip: rMAPPO's value clipping: the new prediction may move at most
+                ``clip`` from the one at sampling time in the clipped term, and the
+                loss is the larger of the clipped and unclipped terms (rMAPPO: 0.2,
+                the policy's clip). None: no clipping. Either "huber" or a clip
+                switches to this package's rMAPPO loss (half squared error for
+                "mse", as rMAPPO); RLlib's ``vf_clip_param`` then does not apply.
+            huber_delta: The Huber loss's delta (rMAPPO: 10).
+        """
+        if loss is not NotProvided:
+            if loss not in ("mse", "huber"):
+                raise ValueError(f"value loss must be 'mse' or 'huber', got {loss!r}")
+            self.value_loss = loss
+        if clip is not NotProvided:
+            if clip is not None and not (_finite(clip) and clip > 0):
+                raise ValueError(
+                    f"value clip must be a finite number > 0 or None, got {clip!r}"
+                )
+            self.value_clip = None if clip is None else float(clip)
+        if huber_delta is not NotProvided:
+            if not (_finite(huber_delta) and huber_delta > 0):
+                raise ValueError(
+                    f"huber_delta must be a finite number > 0, got {huber_delta!r}"
+                )
+            self.huber_delta = float(huber_delta)
+        return self
+
+    def death_mask(self, enabled: bool = True) -> MAPPOConfig:
+        """rMAPPO's death masking: a dead agent's steps (its ``alive`` info False,
+        as SMAX reports) count in neither the policy, value and entropy terms nor
+        the advantage statistics. A no-op on tasks where no agent dies."""
+        self.death_masking = bool(enabled)
+        return self
+
+    def recurrent(self, enabled: bool = True) -> MAPPOConfig:
+        """rMAPPO, the recurrent MAPPO of Yu et al. 2022 (what the paper's MAPPO
+        baselines ran on SMAC-like and GRF tasks): GRU actor and GRU critic (fc 64
+        -> GRU 64), training sequences of 10 steps (their data_chunk_length),
+        Huber value loss (delta 10) with value clipping 0.2, death masking.
+
+        ``enabled=False`` goes back to the feed-forward MAPPO defaults.
+        """
+        if enabled:
+            self.network(hidden=[64, 64], trunk="gru", critic_trunk="gru")
+            self.network(max_seq_len=10)
+            self.value_function(loss="huber", clip=0.2, huber_delta=10.0)
+            return self.death_mask(True)
+        self.network(hidden=[64, 64], trunk="mlp", critic_trunk="mlp", max_seq_len=20)
+        self.value_function(loss="mse", clip=None)
+        return self.death_mask(False)
+
+    @property
+    def is_recurrent(self) -> bool:
+        """Whether this is rMAPPO (``recurrent()``'s settings)."""
+        return (
+            self.trunk == "gru"
+            and self.critic_trunk == "gru"
+            and self.value_loss == "huber"
+            and self.death_masking
+        )
+
     # -- validation -------------------------------------------------------------
     @override(PPOConfig)
     def validate(self) -> None:
@@ -165,6 +252,16 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
                 f"{self.rsp_options} disagree: use .rsp(...) / .rsp(enabled=False)"
             )
         self._validate_marl()
+        if self.critic_trunk == "gru" and self.trunk != "gru":
+            raise ValueError(
+                "critic_trunk='gru' needs trunk='gru' (the critic trains on the "
+                "actor's sequences); use .recurrent() for rMAPPO"
+            )
+        if self.use_kl_loss and (self.value_loss != "mse" or self.value_clip):
+            raise ValueError(
+                "the rMAPPO value loss (.value_function(loss='huber') or a value "
+                "clip) has no KL term: set training(use_kl_loss=False)"
+            )
 
     # -- what the algorithm is built from --------------------------------------
     def module_class_and_config(self) -> tuple[type, dict[str, Any]]:
@@ -175,6 +272,7 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             "critic_input": "state" if self.centralized_critic else "obs",
             "agent_id_onehot": self.agent_id_onehot,
             "trunk": self.trunk,
+            "critic_trunk": self.critic_trunk,
             "max_seq_len": self.max_seq_len,
             "value_norm": self.value_norm,
         }
@@ -203,12 +301,24 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         user = self._learner_connector
         rsp = self.rsp_options if self.sharing_mode == "rsp" else None
         try:
-            self._learner_connector = LearnerFactory(self.get_agent_ids(), rsp, user)
+            self._learner_connector = LearnerFactory(
+                self.get_agent_ids(), rsp, user, active_mask=self.death_masking
+            )
             return super().build_learner_connector(
                 input_observation_space, input_action_space, device
             )
         finally:
             self._learner_connector = user
+
+    @property
+    def uses_rmappo_loss(self) -> bool:
+        """Whether the learner runs rMAPPO's value loss / death masking (and
+        ``MAPPOAdvantages`` instead of RLlib's GAE piece)."""
+        return bool(self.death_masking or self.value_loss != "mse" or self.value_clip)
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 class MAPPO(PPO):

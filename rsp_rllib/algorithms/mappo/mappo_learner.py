@@ -5,10 +5,19 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+import torch.nn.functional as F
+from ray.rllib.algorithms.ppo.ppo import (
+    LEARNER_RESULTS_KL_KEY,
+    LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY,
+    LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY,
+)
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
+from ray.rllib.connectors.learner import GeneralAdvantageEstimation
 from ray.rllib.core.columns import Columns
+from ray.rllib.core.learner.learner import ENTROPY_KEY, POLICY_LOSS_KEY, VF_LOSS_KEY
 from ray.rllib.evaluation.postprocessing import Postprocessing
 from ray.rllib.utils.annotations import override
+from ray.rllib.utils.torch_utils import explained_variance
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from rsp_rllib import constants as C
@@ -20,6 +29,7 @@ from rsp_rllib.algorithms.divergence import (
 )
 from rsp_rllib.algorithms.rsp_core import preference_loss
 from rsp_rllib.algorithms.rsp_options import RSPOptions
+from rsp_rllib.connectors.mappo_advantages import MAPPOAdvantages
 from rsp_rllib.connectors.preference_target import PreferenceTargetConnector
 
 #: Key of the learner connector pipeline's state inside ``Learner.get_state()``.
@@ -29,6 +39,43 @@ LEARNER_CONNECTOR_STATE_KEY = "rsp_learner_connector"
 
 #: Optimizer names when the actor and the critic are optimized apart.
 ACTOR_OPTIMIZER, CRITIC_OPTIMIZER = "actor", "critic"
+#: Value losses: RLlib's squared error, or rMAPPO's Huber loss.
+VALUE_LOSSES = ("mse", "huber")
+
+
+def rmappo_value_loss(
+    values: torch.Tensor,
+    old_values: torch.Tensor,
+    targets: torch.Tensor,
+    *,
+    kind: str,
+    clip: float | None,
+    huber_delta: float,
+) -> torch.Tensor:
+    """rMAPPO's value loss per row (``R_MAPPO.cal_value_loss`` before its mean).
+
+    All three tensors in the critic's units (normalized with value normalisation).
+    ``clip``: the prediction moves at most ``clip`` from ``old_values`` in the
+    clipped term and the loss is the max of the clipped and unclipped terms (None:
+    the unclipped term). ``kind``: "huber" (delta ``huber_delta``) or "mse" (half
+    the squared error, as rMAPPO's ``mse_loss``).
+
+    One deliberate difference: rMAPPO's ``huber_loss`` gives 0 for errors below
+    ``-huber_delta`` (it tests ``e > d`` for the linear part); this is the
+    symmetric Huber loss (``torch.nn.functional.huber_loss``), equal to it
+    everywhere else.
+    """
+
+    def loss(pred: torch.Tensor) -> torch.Tensor:
+        if kind == "huber":
+            return F.huber_loss(pred, targets, reduction="none", delta=huber_delta)
+        return 0.5 * (targets - pred) ** 2
+
+    unclipped = loss(values)
+    if clip is None:
+        return unclipped
+    clipped = old_values + (values - old_values).clamp(-clip, clip)
+    return torch.max(unclipped, loss(clipped))
 
 
 class RSPPPOTorchLearner(PPOTorchLearner):
@@ -59,6 +106,16 @@ class RSPPPOTorchLearner(PPOTorchLearner):
     @override(PPOTorchLearner)
     def build(self) -> None:
         super().build()
+        if getattr(self.config, "uses_rmappo_loss", False) and (
+            self._learner_connector is not None
+        ):
+            # rMAPPO's loss needs the critic's outputs at sampling time, and its
+            # advantage statistics leave dead agents out: PPOLearner.build() just
+            # appended RLlib's GAE piece; this one computes the same and more.
+            self._learner_connector.remove(GeneralAdvantageEstimation)
+            self._learner_connector.append(
+                MAPPOAdvantages(gamma=self.config.gamma, lambda_=self.config.lambda_)
+            )
         # The learner owns RSP's preference target (one core, rsp_core): its
         # learner-connector piece computes the target with it.
         core = rsp_core.preference_target_from_config(self.config)
@@ -126,14 +183,22 @@ class RSPPPOTorchLearner(PPOTorchLearner):
     ) -> TensorType:
         module = self.module[module_id].unwrapped()
         if getattr(module, "cfg", {}).get("value_norm"):
+            # All valid rows, dead agents' too, as rMAPPO's ValueNorm update.
             targets = batch[Postprocessing.VALUE_TARGETS]
             mask = batch.get(Columns.LOSS_MASK)
             self._update_value_norm(
                 module_id, module, targets if mask is None else targets[mask]
             )
-        loss = super().compute_loss_for_module(
-            module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
-        )
+        if getattr(config, "death_masking", False):
+            batch = _death_masked(batch, module_id)
+        if getattr(config, "value_loss", "mse") != "mse" or (
+            getattr(config, "value_clip", None) is not None
+        ):
+            loss = self._rmappo_loss(module_id, module, config, batch, fwd_out)
+        else:
+            loss = super().compute_loss_for_module(
+                module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
+            )
         if C.GATE not in fwd_out:
             check_finite_loss(loss, module_id=module_id, algo="MAPPO", parts={})
             return loss
@@ -159,6 +224,72 @@ class RSPPPOTorchLearner(PPOTorchLearner):
             module_id=module_id,
             algo="MAPPO",
             parts={"ppo_loss": loss, C.PREF_LOSS: l_pre},
+        )
+        return total
+
+    def _rmappo_loss(self, module_id, module, config, batch, fwd_out) -> TensorType:
+        """PPO's clipped surrogate and entropy (as RLlib's) with rMAPPO's value
+        loss (``rmappo_value_loss``, in the critic's units), masked means over
+        ``Columns.LOSS_MASK`` (valid and, with death masking, alive rows)."""
+        if Columns.VF_PREDS not in batch:
+            raise KeyError(
+                f"train batch of module {module_id!r} lacks {Columns.VF_PREDS!r} "
+                "(the critic's outputs at sampling time) that value clipping / the "
+                "Huber value loss need: the learner pipeline must end with "
+                "rsp_rllib.connectors.MAPPOAdvantages (MAPPOConfig does this)"
+            )
+        mask = batch.get(Columns.LOSS_MASK)
+        if mask is None:
+            mask = torch.ones_like(batch[Postprocessing.ADVANTAGES], dtype=torch.bool)
+        num_valid = mask.sum().clamp(min=1)
+
+        def mean(x: torch.Tensor) -> torch.Tensor:
+            return x[mask].sum() / num_valid
+
+        dist = module.get_train_action_dist_cls().from_logits(
+            fwd_out[Columns.ACTION_DIST_INPUTS]
+        )
+        ratio = torch.exp(
+            dist.logp(batch[Columns.ACTIONS]) - batch[Columns.ACTION_LOGP]
+        )
+        adv = batch[Postprocessing.ADVANTAGES]
+        surrogate = torch.min(
+            adv * ratio,
+            adv * torch.clamp(ratio, 1 - config.clip_param, 1 + config.clip_param),
+        )
+        entropy = dist.entropy()
+        values = module.critic_output(batch)
+        targets = batch[Postprocessing.VALUE_TARGETS]
+        if module.cfg["value_norm"]:
+            vn_mean, vn_std = module.value_norm_stats()
+            targets = (targets - vn_mean) / vn_std
+        value_loss = rmappo_value_loss(
+            values,
+            batch[Columns.VF_PREDS],
+            targets,
+            kind=config.value_loss,
+            clip=config.value_clip,
+            huber_delta=config.huber_delta,
+        )
+        entropy_coeff = self.entropy_coeff_schedulers_per_module[
+            module_id
+        ].get_current_value()
+        total = mean(
+            -surrogate + config.vf_loss_coeff * value_loss - entropy_coeff * entropy
+        )
+        self.metrics.log_dict(
+            {
+                POLICY_LOSS_KEY: -mean(surrogate),
+                VF_LOSS_KEY: mean(value_loss),
+                LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY: mean(value_loss),
+                LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY: explained_variance(
+                    targets[mask], values[mask]
+                ),
+                ENTROPY_KEY: mean(entropy),
+                LEARNER_RESULTS_KL_KEY: torch.tensor(0.0),
+            },
+            key=module_id,
+            window=1,
         )
         return total
 
@@ -198,3 +329,16 @@ class RSPPPOTorchLearner(PPOTorchLearner):
             mask=mask,
         )
         self.metrics.log_dict(stats, key=module_id, window=1)
+
+
+def _death_masked(batch: dict[str, Any], module_id: ModuleID) -> dict[str, Any]:
+    """The batch with ``Columns.LOSS_MASK`` also false on dead agents' rows."""
+    if C.ACTIVE not in batch:
+        raise KeyError(
+            f"death masking is on but the train batch of module {module_id!r} lacks "
+            f"{C.ACTIVE!r}: add rsp_rllib.connectors.ActiveMaskConnector to the "
+            "learner pipeline (MAPPOConfig does this)"
+        )
+    active = batch[C.ACTIVE].bool()
+    mask = batch.get(Columns.LOSS_MASK)
+    return {**batch, Columns.LOSS_MASK: active if mask is None else mask & active}
