@@ -1,4 +1,6 @@
-"""MAPPO on grf/academy_3_vs_1_with_keeper (Google Research Football).
+"""rMAPPO on grf/academy_3_vs_1_with_keeper (Google Research Football).
+
+rMAPPO: the recurrent MAPPO of Yu et al. 2022 (``MAPPOConfig.recurrent()``).
 
 Needs the `football` extra: `make football` (see the README, Extras).
 
@@ -10,12 +12,9 @@ How to run:
     .venv/bin/rsp-rllib train --algo mappo --env grf/academy_3_vs_1_with_keeper \
         --env-config checkpoint_reward=True --steps N --seed S --out OUT
 
-Results to expect (2-core CPU shared with other jobs):
-    measured only with --steps 25000 (7-22 min per run; results/testbeds/
-    grf_summary.md): greedy win rate 0.0 (no goal in 32 greedy episodes), train RSA
-    ~0.39 (the uniform-random level), greedy RSA 1.00 at every evaluation (all
-    agents take one action; 2 seeds). The default budget below (pymarl2's) has not
-    been run here: about 10-20 hours per run.
+Results: results/testbeds/grf_summary.md (tables and curves),
+    results/testbeds/fast_path.md (speed); results/README.md names the command
+    that wrote each file (figures live there, not here, where they go stale).
 """
 
 from rsp_rllib import MAPPOConfig
@@ -25,9 +24,9 @@ TASK = "grf/academy_3_vs_1_with_keeper"
 # Scoring + checkpoint reward, as the MAPPO paper's GRF runs (win = scored either way).
 ENV_CONFIG = {"checkpoint_reward": True}
 
-config = MAPPOConfig().task(TASK, ENV_CONFIG).sharing("shared", agent_id_onehot=True)
+config = MAPPOConfig().task(TASK, ENV_CONFIG).recurrent()
 
-# pymarl2's GRF budget (t_max 2.05M env steps); hours on this machine, see above.
+# pymarl2's GRF budget: t_max 2.05M env steps (speed: results/testbeds/fast_path.md).
 stop = {"num_env_steps_sampled_lifetime": 2_000_000}
 success = None
 

@@ -5,10 +5,9 @@ How to run:
         [--steps N] [--seed S]
     (add --as-test to fail unless the expected return is reached)
 
-Results to expect (2-core CPU, default budget of 30,000 env steps, seed 0):
-    team return ~20 after 30k env steps (ideal 25; a shared policy without identity
-    is capped at 25/3 = 8.33), RSA falling from ~0.63 towards 1/3 (~0.49),
-    greedy evaluation return 25.
+Results: results/bench/learning.md (learning over seeds),
+    results/bench/throughput.md (speed); results/README.md names the command
+    that wrote each file (figures live there, not here, where they go stale).
 """
 
 from rsp_rllib import MAPPOConfig

@@ -5,10 +5,9 @@ How to run:
         [--steps N] [--seed S]
     (add --as-test to fail unless the expected return is reached)
 
-Results to expect (2-core CPU, default budget of 300,000 env steps, seed 0):
-    see results/bench for measured curves; random play scores a team return
-    of -27.0 +- 7.6
-    (200 episodes, 25 steps).
+Results: results/bench/mpe.md (learning over seeds),
+    results/bench/throughput.md (speed); results/README.md names the command
+    that wrote each file (figures live there, not here, where they go stale).
 """
 
 from rsp_rllib import MAPPOConfig

@@ -5,9 +5,9 @@ How to run:
         [--steps N] [--seed S]
     (add --as-test to fail unless the expected return is reached)
 
-Results to expect (2-core CPU, default budget of 30,000 env steps, seed 0):
-    team return ~19 after 30k env steps (ideal 25), RSA rising towards 1 (~0.79),
-    greedy evaluation return 25.
+Results: results/bench/learning.md (learning over seeds),
+    results/bench/throughput.md (speed); results/README.md names the command
+    that wrote each file (figures live there, not here, where they go stale).
 """
 
 from rsp_rllib import MAPPOConfig

@@ -1,4 +1,6 @@
-"""MAPPO on smax/smacv2_5_units (JaxMARL SMAX, SMACv2-style 5 vs 5).
+"""rMAPPO on smax/smacv2_5_units (JaxMARL SMAX, SMACv2-style 5 vs 5).
+
+rMAPPO: the recurrent MAPPO of Yu et al. 2022 (``MAPPOConfig.recurrent()``).
 
 Needs the `smax` extra: `make smax` or `pip install -e '.[smax]'` (README, Extras).
 
@@ -9,10 +11,9 @@ How to run:
     .venv/bin/rsp-rllib train --algo mappo --env smax/smacv2_5_units \
         --steps N --seed S --out OUT
 
-Results to expect (2-core CPU):
-    2 seeds x 25k env steps (2-3 min each on the shared machine): team return 0.44
-    (random valid play 0.24, maximum 2), greedy win rate 0.06 +- 0.03, train RSA 0.60,
-    greedy RSA 0.71. results/testbeds/smax.md has the table and curves.
+Results: results/testbeds/smax.md (tables and curves),
+    results/testbeds/fast_path.md (speed); results/README.md names the command
+    that wrote each file (figures live there, not here, where they go stale).
 """
 
 from rsp_rllib import MAPPOConfig
@@ -20,9 +21,9 @@ from rsp_rllib.tuned import run_tuned_example
 
 TASK = "smax/smacv2_5_units"
 
-config = MAPPOConfig().task(TASK).sharing("shared", agent_id_onehot=True)
+config = MAPPOConfig().task(TASK).recurrent()
 
-# SMACv2's usual budget is 10M env steps; days on this machine, see above.
+# SMACv2's usual budget is 10M env steps (speed here: results/testbeds/fast_path.md).
 stop = {"num_env_steps_sampled_lifetime": 2_000_000}
 success = None
 

@@ -9,10 +9,9 @@ How to run:
     .venv/bin/rsp-rllib train --algo qmix-rsp --env smax/smacv2_5_units \
         --steps N --seed S --out OUT
 
-Results to expect (2-core CPU):
-    2 seeds x 25k env steps (8-13 min each on the shared machine): still random play
-    (epsilon ~0.75 at 25k: pymarl2 anneals over 100k); team return 0.25, win rate 0,
-    train RSA 0.63, gate ~0.51. results/testbeds/smax.md has the table and curves.
+Results: results/testbeds/smax.md (tables and curves),
+    results/testbeds/fast_path.md (speed); results/README.md names the command
+    that wrote each file (figures live there, not here, where they go stale).
 """
 
 from rsp_rllib.algorithms.qmix import QMIXConfig
@@ -22,7 +21,7 @@ TASK = "smax/smacv2_5_units"
 
 config = QMIXConfig().task(TASK).rsp(beta=0.01)
 
-# SMACv2's usual budget is 10M env steps; days on this machine, see above.
+# SMACv2's usual budget is 10M env steps (speed here: results/testbeds/fast_path.md).
 stop = {"num_env_steps_sampled_lifetime": 2_000_000}
 success = None
 
