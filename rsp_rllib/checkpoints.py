@@ -179,6 +179,14 @@ def greedy_actions(
         batch[Columns.STATE_IN] = {
             k: torch.stack([state.get(a, initial)[k] for a in agents]) for k in initial
         }
+    if initial and getattr(module, "recurrent", False) and hasattr(module, "critic"):
+        # MAPPO's GRU modules read [B, T, ...] sequences: one step each.
+        batch[Columns.OBS] = (
+            {k: v.unsqueeze(1) for k, v in batch_obs.items()}
+            if dict_space
+            else batch_obs.unsqueeze(1)
+        )
+        batch[C.AGENT_INDEX] = batch[C.AGENT_INDEX].unsqueeze(1)
     if getattr(module, "cfg", {}).get("obs_last_action"):  # QMIX: previous action.
         batch[C.LAST_ACTION] = torch.tensor(
             [state.get(a, {}).get("last_action", -1) for a in agents]

@@ -260,14 +260,24 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
 
     @override(RLModule)
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        return self._act(batch, step_critic=False)
+
+    @override(RLModule)
+    def _forward_exploration(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        return self._act(batch, step_critic=True)
+
+    def _act(self, batch: dict[str, Any], *, step_critic: bool) -> dict[str, Any]:
         logits, extra = self._logits(batch)
         out = {Columns.ACTION_DIST_INPUTS: logits}
         if Columns.STATE_OUT in extra:
             out[Columns.STATE_OUT] = extra[Columns.STATE_OUT]
         if self.recurrent_critic:
-            # The env runner carries the critic's state too, so that the learner's
-            # sequences start from it (as rMAPPO's buffer stores rnn_states_critic).
-            _, h = self.critic(self._critic_input(batch), self._critic_state(batch))
+            # Training samples carry the critic's state, so that the learner's
+            # sequences start from it (as rMAPPO's buffer stores rnn_states_critic);
+            # inference (greedy play) passes it through unused.
+            h = self._critic_state(batch)
+            if step_critic:
+                _, h = self.critic(self._critic_input(batch), h)
             out[Columns.STATE_OUT] = {**out[Columns.STATE_OUT], H_CRITIC: h}
         return out
 

@@ -333,3 +333,31 @@ def test_the_pieces_are_picklable():
 
     for piece in (ActiveMaskConnector(), MAPPOAdvantages(gamma=0.99, lambda_=0.95)):
         pickle.loads(pickle.dumps(piece))
+
+
+def test_greedy_play_needs_no_critic(ray_start):
+    """Inference passes the critic's state through unused (no global state needed);
+    exploration steps it."""
+    from rsp_rllib import greedy_actions
+    from rsp_rllib.envs import RSPMultiAgentEnv
+
+    algo = _rmappo().build_algo()
+    try:
+        module = algo.get_module(C.SHARED_MODULE_ID)
+        env = RSPMultiAgentEnv(
+            {"env": "builtin/distinct_roles", "env_config": {}, "with_state": True}
+        )
+        obs, _ = env.reset(seed=0)
+        agents = env.possible_agents
+        no_state = {
+            a: {k: v for k, v in o.items() if k != C.STATE_KEY} for a, o in obs.items()
+        }
+        state: dict = {}
+        first = greedy_actions(module, no_state, agent_ids=agents, state=state)
+        assert set(first) == set(agents)
+        h0 = {a: s["h_critic"].clone() for a, s in state.items()}
+        assert all(float(h.abs().sum()) == 0.0 for h in h0.values())
+        greedy_actions(module, no_state, agent_ids=agents, state=state)
+        assert all(torch.equal(state[a]["h_critic"], h0[a]) for a in agents)
+    finally:
+        algo.stop()
