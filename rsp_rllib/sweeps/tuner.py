@@ -303,8 +303,14 @@ def run_sweep(
         path = join(storage, exp.name)
         if resume and tune.Tuner.can_restore(path):
             print(f"[sweep] resuming {exp.name} from {path}", flush=True)
+            # The param space again: Tune keeps its non-primitive values (config
+            # classes, the prebuilt configs) only in memory, so trials it had not
+            # created yet (with max_concurrent) would get its placeholders instead.
             tuner = tune.Tuner.restore(
-                path, trainable=exp.trainable, resume_errored=True
+                path,
+                trainable=exp.trainable,
+                resume_errored=True,
+                param_space=param_space(plan, exp),
             )
         else:
             print(

@@ -107,3 +107,76 @@ def test_killed_sweep_resumes_every_trial_once(tmp_path):
         assert g["env_steps"].max() == BUDGET
         assert g.sort_values("iteration")["eval_episode_return_mean"].iloc[-1] > 0
     assert df["trial_complete"].all() and df["trial_status"].eq("ok").all()
+
+
+def test_resume_creates_the_trials_tune_had_not_created_yet(tmp_path):
+    """With --max-concurrent Tune creates trials one by one; after a kill, the ones
+    it had not created come from the restored search space (they failed with
+    Tune's '__ref_ph' placeholders in their config before the param space was
+    passed to Tuner.restore again)."""
+    storage = tmp_path / "storage"
+    ray_tmp = private_ray_tmpdir()
+    env = {**os.environ, "RAY_TMPDIR": ray_tmp, "OMP_NUM_THREADS": "1"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "rsp_rllib.cli",
+        "sweep",
+        "paper_grid",
+        "--name",
+        "lazy",
+        "--algos",
+        "qmix",
+        "--tasks",
+        "builtin/same_action",
+        "--seeds",
+        "3",
+        "--budget",
+        "1500",
+        "--num-env-runners",
+        "0",
+        "--max-concurrent",
+        "1",
+        "--num-cpus",
+        "1",
+        "--storage",
+        str(storage),
+    ]
+    experiment = storage / "lazy-qmix"
+    log = (tmp_path / "first.log").open("w")
+    first = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=log)
+    try:
+        wait_until(
+            lambda: (
+                first.poll() is not None
+                or any(
+                    (d / "result.json").is_file() and (d / "result.json").stat().st_size
+                    for d in experiment.glob("qmix_*")
+                )
+            ),
+            timeout=600,
+            what="the first trial's first result",
+        )
+        assert first.poll() is None, (tmp_path / "first.log").read_text()[-3000:]
+        kill_tree(first.pid)
+        first.wait(timeout=60)
+        kill_ray(ray_tmp)
+        # Tune had not created every trial yet (it keeps one pending at most).
+        assert len(list(experiment.glob("qmix_*"))) < 3
+        second = subprocess.run(
+            [*cmd, "--resume"],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=900,
+            check=False,
+        )
+        assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
+        assert "[sweep] lazy: 3/3 trials complete" in second.stdout
+    finally:
+        log.close()
+        kill_tree(first.pid)
+        kill_ray(ray_tmp)
+    df = read_results(str(storage / "rsp_results"))
+    assert sorted(df.groupby("trial_id").first()["seed"]) == [0, 1, 2]
