@@ -7,6 +7,8 @@ STAMP := $(VENV)/.installed
 # pulls a multi-GB CUDA build.
 TORCH ?= torch==2.13.0
 BENCH_OUT ?= results/bench
+# Extra pytest arguments of `make test` (CI: --ignore=... on its second run).
+PYTEST_ARGS ?=
 
 .PHONY: install test test-slow lint format demo bench clean football smax sweep-smoke
 
@@ -34,7 +36,7 @@ smax: $(STAMP)
 	$(BIN)/pip install -q -e ".[dev,smax]"
 
 test: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/pytest -q
+	OMP_NUM_THREADS=1 $(BIN)/pytest -q $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/pytest -q -m slow

@@ -49,7 +49,9 @@ def _checkpoint_dir(path: str | os.PathLike) -> Path:
             f"{str(path)!r} is not an RLlib checkpoint folder (no {_CTOR_FILE}); "
             "pass the folder given to Algorithm.save_to_path()"
         )
-    return path
+    # Absolute: RLlib reads checkpoints through pyarrow, which takes a relative
+    # path for a URI without a scheme and fails.
+    return path.resolve()
 
 
 def module_path(
