@@ -21,20 +21,22 @@ def plot_curves(
     out_png: str | Path,
     *,
     metrics: tuple[tuple[str, str], ...] = (
-        ("episode_return_mean", "team return (train)"),
-        ("rsa_mean", "RSA (train)"),
+        ("episode_return_mean", "team return, training (per episode)"),
+        ("rsa_mean", "RSA, training (fraction of agents)"),
     ),
     title: str | None = None,
 ) -> Path:
     """One row of panels per task, one panel per metric, one line per algorithm.
 
-    Lines are the mean over seeds; the shaded band is min..max over seeds.
+    Lines are the mean over seeds, the band its bootstrap 95% CI (none below 3
+    seeds; the title says which), in ``rsp_rllib.report.style``'s look (colour per
+    variant, paper width, ideal values as reference lines); PNG and PDF.
 
     Args:
         df: Progress rows with columns ``env``, ``algo``, ``seed``, ``env_steps``
             and the metrics.
-        out_png: Where to write the figure.
-        metrics: (column, axis label) pairs.
+        out_png: Where to write the figure (the PDF goes beside it).
+        metrics: (column, axis label with units) pairs.
         title: Figure title.
     """
     import matplotlib
@@ -43,49 +45,67 @@ def plot_curves(
     import matplotlib.pyplot as plt
     from matplotlib.ticker import EngFormatter
 
-    tasks = sorted(df["env"].unique())
-    fig, axes = plt.subplots(
-        len(tasks),
-        len(metrics),
-        figsize=(5 * len(metrics), 3.4 * len(tasks)),
-        squeeze=False,
+    from rsp_rllib.report.stats import band_label, seed_ci
+    from rsp_rllib.report.style import (
+        BAND_ALPHA,
+        FULL_WIDTH,
+        algo_style,
+        ideal_values,
+        paper_rc,
+        reference_line,
+        save_figure,
     )
-    for r, task in enumerate(tasks):
-        sub = df[df["env"] == task]
-        for c, (col, label) in enumerate(metrics):
-            ax = axes[r][c]
-            for algo, g in sub.groupby("algo", sort=True):
-                g = g.dropna(subset=[col])
-                if g.empty:
-                    continue
-                # Align seeds on the iteration index (same batch size per iteration).
-                stats = g.groupby("iteration").agg(
-                    steps=("env_steps", "mean"),
-                    mean=(col, "mean"),
-                    lo=(col, "min"),
-                    hi=(col, "max"),
-                )
-                (line,) = ax.plot(stats["steps"], stats["mean"], label=algo)
-                ax.fill_between(
-                    stats["steps"],
-                    stats["lo"],
-                    stats["hi"],
-                    color=line.get_color(),
-                    alpha=0.2,
-                )
-            ax.set_title(f"{task}: {label}", fontsize=10)
-            ax.set_xlabel("env steps")
-            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
-            ax.grid(alpha=0.3)
-            if r == 0 and c == 0:
-                ax.legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+
+    tasks = sorted(df["env"].unique())
+    n_seeds = int(df.groupby(["env", "algo"])["seed"].nunique().max())
+    with plt.rc_context(paper_rc()):
+        fig, axes = plt.subplots(
+            len(tasks),
+            len(metrics),
+            figsize=(FULL_WIDTH, 2.1 * len(tasks) + 0.4),
+            squeeze=False,
+        )
+        for r, task in enumerate(tasks):
+            sub = df[df["env"] == task]
+            ideal = ideal_values(task)
+            for c, (col, label) in enumerate(metrics):
+                ax = axes[r][c]
+                for algo, g in sub.groupby("algo", sort=True):
+                    g = g.dropna(subset=[col])
+                    if g.empty:
+                        continue
+                    # Seeds aligned on the iteration index (same batch per iteration).
+                    rows = [
+                        (h["env_steps"].mean(), *seed_ci(h[col]))
+                        for _, h in g.groupby("iteration")
+                    ]
+                    st = pd.DataFrame(rows, columns=["steps", "mean", "low", "high"])
+                    style = algo_style(algo)
+                    (line,) = ax.plot(st["steps"], st["mean"], label=algo, **style)
+                    ax.fill_between(
+                        st["steps"],
+                        st["low"],
+                        st["high"],
+                        color=line.get_color(),
+                        alpha=BAND_ALPHA,
+                        lw=0,
+                    )
+                if col.startswith("rsa") and "rsa" in ideal:
+                    reference_line(ax, ideal["rsa"], "ideal RSA")
+                if "return" in col and "return" in ideal:
+                    reference_line(ax, ideal["return"], "ideal return")
+                ax.set_title(task)
+                ax.set_ylabel(label)
+                ax.set_xlabel("env steps")
+                ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+                if r == 0 and c == 0:
+                    ax.legend(frameon=False)
+        fig.suptitle(f"{title + '  ' if title else ''}({band_label(n_seeds)})")
+        fig.tight_layout()
+        out = Path(out_png)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        save_figure(fig, out)
+        plt.close(fig)
     return out
 
 

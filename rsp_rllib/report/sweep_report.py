@@ -4,38 +4,39 @@ For every sweep in the dataset (see ``rsp_rllib.sweeps.results``):
 
 - ``<sweep>_curves.png``: per task (one row), RSA during training and the greedy
   test win rate (or test return, for tasks without a win) over env steps; one line
-  per run, the mean over seeds with a shaded mean +- std band (the paper's
+  per run, the mean over seeds with its bootstrap 95% CI as the band (the paper's
   Fig. 3 / 4 for ``paper_grid``, base vs RSP; its Fig. 5 for ``ablation``);
 - ``<sweep>_beta.png`` (beta sweeps): the final test metric against beta;
-- ``<sweep>_final.md``: the final test metric per run and task, mean +- std over
-  seeds (n), the best mean per task in bold;
+- ``<sweep>_final.md``: the final test metric per run and task, mean [95% CI]
+  over seeds (n), the best mean per task in bold;
+
+every figure also as PDF, in ``rsp_rllib.report.style``'s look (the same colour
+per variant everywhere, paper widths, ideal values as reference lines)
 
 and ``report.md`` with every table and figure.
 """
 
 from __future__ import annotations
 
-import io
 import math
 import sys
 from pathlib import Path
 
 import pandas as pd
 
+from rsp_rllib.report.stats import band_label, format_ci, seed_ci
+from rsp_rllib.report.style import (
+    BAND_ALPHA,
+    BASE_STYLES,
+    FULL_WIDTH,
+    VARIANT_COLORS,
+    ideal_values,
+    paper_rc,
+    reference_line,
+    save_figure,
+)
 from rsp_rllib.sweeps.storage import write_bytes
 
-#: Colour per variant (registry names), so a variant looks the same everywhere.
-VARIANT_COLORS = {
-    "rsp": "#d62728",
-    "rsp-no-pref": "#ff7f0e",
-    "rsp-no-gate": "#9467bd",
-    "shared+id": "#1f77b4",
-    "shared": "#2ca02c",
-    "no-sharing": "#8c564b",
-    "vdn": "#7f7f7f",
-}
-#: Line style per base method (QMIX dashed, MAPPO solid, as two families).
-BASE_STYLES = {"mappo": "-", "qmix": "--"}
 #: Where a test metric's column lives and how it is called.
 TEST_WIN, TEST_RETURN, TRAIN_RSA = (
     "eval_win_rate",
@@ -43,11 +44,11 @@ TEST_WIN, TEST_RETURN, TRAIN_RSA = (
     "rsa_mean",
 )
 LABELS = {
-    TEST_WIN: "test win rate",
-    TEST_RETURN: "test return",
-    TRAIN_RSA: "RSA (training)",
-    "win_rate": "win rate (training)",
-    "episode_return_mean": "return (training)",
+    TEST_WIN: "greedy win rate (fraction of episodes)",
+    TEST_RETURN: "greedy team return (per episode)",
+    TRAIN_RSA: "RSA, training (fraction of agents)",
+    "win_rate": "win rate, training (fraction)",
+    "episode_return_mean": "team return, training (per episode)",
 }
 
 
@@ -90,28 +91,37 @@ def _style(df: pd.DataFrame, run: str, runs: list[str]) -> dict:
 
 
 def _seed_stats(g: pd.DataFrame, col: str) -> pd.DataFrame:
-    """Mean / std over seeds per iteration (seeds share the iteration grid)."""
+    """Per iteration: env steps, the mean over seeds and its bootstrap 95% CI
+    (``low`` / ``high``, NaN below 3 seeds). Seeds share the iteration grid."""
     g = g.dropna(subset=[col])
-    return (
-        g.groupby("iteration")
-        .agg(steps=("env_steps", "mean"), mean=(col, "mean"), std=(col, "std"))
-        .fillna({"std": 0.0})
-    )
+    rows = []
+    for it, h in g.groupby("iteration"):
+        mean, low, high = seed_ci(h[col])
+        rows.append((it, h["env_steps"].mean(), mean, low, high))
+    return pd.DataFrame(
+        rows, columns=["iteration", "steps", "mean", "low", "high"]
+    ).set_index("iteration")
 
 
-def _save(fig, path: Path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    write_bytes(str(path), buf.getvalue())
-    return path
+def _reference_lines(ax, task: str, col: str) -> None:
+    ideal = ideal_values(task)
+    if col == TRAIN_RSA and "rsa" in ideal:
+        reference_line(ax, ideal["rsa"], "ideal RSA")
+    elif col in (TEST_RETURN, "episode_return_mean") and "return" in ideal:
+        reference_line(ax, ideal["return"], "ideal return")
+    elif col in (TEST_WIN, "win_rate"):
+        ax.set_ylim(-0.02, 1.02)
 
 
 def plot_sweep_curves(df: pd.DataFrame, out_png: Path, title: str) -> Path:
     """One row per task: [RSA during training, test metric] over env steps.
 
+    Lines: the mean over seeds; band: its bootstrap 95% CI (no band below 3
+    seeds; the title says which). Written as PNG and PDF.
+
     Args:
         df: One sweep's rows (``rsp_rllib.sweeps.results.SCHEMA``).
-        out_png: Where to write the figure.
+        out_png: Where to write the figure (the PDF goes beside it).
         title: Figure title.
     """
     import matplotlib
@@ -122,62 +132,58 @@ def plot_sweep_curves(df: pd.DataFrame, out_png: Path, title: str) -> Path:
 
     tasks = list(dict.fromkeys(df["task"]))
     runs = _run_order(df)
-    fig, axes = plt.subplots(
-        len(tasks), 2, figsize=(10, 3.3 * len(tasks)), squeeze=False
-    )
-    handles: dict[str, object] = {}
-    for r, task in enumerate(tasks):
-        sub = df[df["task"] == task]
-        metric = judged_metric(sub)
-        for c, col in enumerate((TRAIN_RSA, metric)):
-            ax = axes[r][c]
-            for run in runs:
-                g = sub[sub["run"] == run]
-                if g.empty or g[col].isna().all():
-                    continue
-                st = _seed_stats(g, col)
-                style = _style(df, run, runs)
-                (line,) = ax.plot(
-                    st["steps"],
-                    st["mean"],
-                    color=style["color"],
-                    ls=style["ls"],
-                    lw=1.8,
-                    marker="o" if len(st) <= 3 else None,
-                    ms=3,
-                )
-                ax.fill_between(
-                    st["steps"],
-                    st["mean"] - st["std"],
-                    st["mean"] + st["std"],
-                    color=line.get_color(),
-                    alpha=0.18,
-                    lw=0,
-                )
-                handles.setdefault(run, line)
-            ax.set_title(f"{task}", fontsize=10)
-            ax.set_ylabel(LABELS.get(col, col))
-            ax.set_xlabel("env steps")
-            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
-            ax.grid(alpha=0.3)
-            for side in ("top", "right"):
-                ax.spines[side].set_visible(False)
-    n_seeds = df.groupby("run")["seed"].nunique().max()
-    seeds = f"{n_seeds} seed" + ("s" if n_seeds != 1 else "")
-    fig.suptitle(f"{title}  (mean +- std over {seeds})", fontsize=11)
-    fig.legend(
-        [handles[r] for r in runs if r in handles],
-        [r for r in runs if r in handles],
-        loc="lower center",
-        ncol=min(6, len(handles)),
-        frameon=False,
-        fontsize=9,
-        bbox_to_anchor=(0.5, -0.02),
-    )
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
-    path = _save(fig, Path(out_png))
-    plt.close(fig)
-    return path
+    with plt.rc_context(paper_rc()):
+        fig, axes = plt.subplots(
+            len(tasks), 2, figsize=(FULL_WIDTH, 2.1 * len(tasks) + 0.5), squeeze=False
+        )
+        handles: dict[str, object] = {}
+        for r, task in enumerate(tasks):
+            sub = df[df["task"] == task]
+            metric = judged_metric(sub)
+            for c, col in enumerate((TRAIN_RSA, metric)):
+                ax = axes[r][c]
+                for run in runs:
+                    g = sub[sub["run"] == run]
+                    if g.empty or g[col].isna().all():
+                        continue
+                    st = _seed_stats(g, col)
+                    style = _style(df, run, runs)
+                    (line,) = ax.plot(
+                        st["steps"],
+                        st["mean"],
+                        color=style["color"],
+                        ls=style["ls"],
+                        marker="o" if len(st) <= 3 else None,
+                        ms=3,
+                    )
+                    ax.fill_between(
+                        st["steps"],
+                        st["low"],
+                        st["high"],
+                        color=line.get_color(),
+                        alpha=BAND_ALPHA,
+                        lw=0,
+                    )
+                    handles.setdefault(run, line)
+                _reference_lines(ax, task, col)
+                ax.set_title(task)
+                ax.set_ylabel(LABELS.get(col, col))
+                ax.set_xlabel("env steps")
+                ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+        n_seeds = int(df.groupby("run")["seed"].nunique().max())
+        fig.suptitle(f"{title}  ({band_label(n_seeds)})")
+        fig.legend(
+            [handles[r] for r in runs if r in handles],
+            [r for r in runs if r in handles],
+            loc="lower center",
+            ncol=min(5, len(handles)),
+            frameon=False,
+            bbox_to_anchor=(0.5, -0.01),
+        )
+        fig.tight_layout(rect=(0, 0.07, 1, 1))
+        save_figure(fig, Path(out_png))
+        plt.close(fig)
+    return Path(out_png)
 
 
 def final_rows(df: pd.DataFrame) -> pd.DataFrame:
@@ -187,7 +193,8 @@ def final_rows(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def final_table(df: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, str]]:
-    """Final test metric per run (rows) and task (columns): ``mean +- std (n)``.
+    """Final test metric per run (rows) and task (columns): ``mean [95% CI] (n=k)``
+    (``rsp_rllib.report.stats.format_ci``; no interval below 3 seeds).
 
     The best mean per task is in bold (ties: all of them). Only trials that
     reached their budget count.
@@ -205,50 +212,58 @@ def final_table(df: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, str]]:
             continue
         metric = judged_metric(df[df["task"] == task])
         metrics[task] = metric
-        stats = sub.groupby("run")[metric].agg(["mean", "std", "count"])
-        stats["std"] = stats["std"].fillna(0.0)
-        best = stats["mean"].max()
+        values = {run: g[metric].dropna().tolist() for run, g in sub.groupby("run")}
+        means = {run: sum(v) / len(v) for run, v in values.items() if v}
+        best = max(means.values()) if means else math.nan
         cells = {}
-        for run, s in stats.iterrows():
-            if s["count"] == 0 or math.isnan(s["mean"]):
+        for run, v in values.items():
+            if not v:
                 cells[run] = "-"
                 continue
-            text = f"{s['mean']:.3f} +- {s['std']:.3f} ({int(s['count'])})"
-            cells[run] = f"**{text}**" if abs(s["mean"] - best) <= 1e-9 else text
+            text = format_ci(v, digits=3)
+            cells[run] = f"**{text}**" if abs(means[run] - best) <= 1e-9 else text
         table[f"{task} ({LABELS.get(metric, metric)})"] = pd.Series(cells)
     return table.fillna("-"), metrics
 
 
 def plot_beta(df: pd.DataFrame, out_png: Path, title: str) -> Path:
-    """Final test metric against beta (mean +- std over seeds), one line per task."""
+    """Final test metric against beta (mean and bootstrap 95% CI over seeds), one
+    line per task. Written as PNG and PDF."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     last = final_rows(df[df["trial_complete"]])
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for task in dict.fromkeys(last["task"]):
-        sub = last[last["task"] == task]
-        metric = judged_metric(df[df["task"] == task])
-        st = sub.groupby("beta")[metric].agg(["mean", "std"]).fillna(0.0)
-        ax.errorbar(
-            st.index, st["mean"], yerr=st["std"], marker="o", capsize=3, label=task
-        )
-        ax.set_ylabel(f"final {LABELS.get(metric, metric)}")
-    positive = sorted(b for b in last["beta"].dropna().unique() if b > 0)
-    if positive:
-        ax.set_xscale("symlog", linthresh=positive[0])
-    ax.set_xlabel("beta (preference-loss weight)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, frameon=False)
-    for side in ("top", "right"):
-        ax.spines[side].set_visible(False)
-    ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    path = _save(fig, Path(out_png))
-    plt.close(fig)
-    return path
+    with plt.rc_context(paper_rc()):
+        fig, ax = plt.subplots(figsize=(FULL_WIDTH / 2, 2.6))
+        n_seeds = 0
+        for task in dict.fromkeys(last["task"]):
+            sub = last[last["task"] == task]
+            metric = judged_metric(df[df["task"] == task])
+            rows = []
+            for beta, g in sub.groupby("beta"):
+                rows.append((beta, *seed_ci(g[metric])))
+                n_seeds = max(n_seeds, g["seed"].nunique())
+            st = pd.DataFrame(rows, columns=["beta", "mean", "low", "high"])
+            yerr = [
+                (st["mean"] - st["low"]).fillna(0.0),
+                (st["high"] - st["mean"]).fillna(0.0),
+            ]
+            ax.errorbar(
+                st["beta"], st["mean"], yerr=yerr, marker="o", capsize=3, label=task
+            )
+            ax.set_ylabel(f"final {LABELS.get(metric, metric)}")
+        positive = sorted(b for b in last["beta"].dropna().unique() if b > 0)
+        if positive:
+            ax.set_xscale("symlog", linthresh=positive[0])
+        ax.set_xlabel("beta (preference-loss weight)")
+        ax.legend(frameon=False)
+        ax.set_title(f"{title}\n({band_label(n_seeds)})")
+        fig.tight_layout()
+        save_figure(fig, Path(out_png))
+        plt.close(fig)
+    return Path(out_png)
 
 
 _KIND_TITLES = {
@@ -283,18 +298,19 @@ def write_report(df: pd.DataFrame, out_dir: str | Path) -> list[Path]:
         write_bytes(str(out / f"{sweep}_final.md"), (table_md + "\n").encode())
         files.append(out / f"{sweep}_final.md")
         md += [
-            "Final greedy test metric (32 episodes) per run and task, mean +- std "
-            "over seeds (n); best per task in bold:",
+            "Final greedy test metric (32 episodes) per run and task: mean over "
+            "seeds [bootstrap 95% CI] (n seeds; no interval below 3); best mean "
+            "per task in bold:",
             "",
             table_md,
             "",
         ]
         curves = plot_sweep_curves(sdf, out / f"{sweep}_curves.png", title)
-        files.append(curves)
+        files += [curves, curves.with_suffix(".pdf")]
         md += [f"![{sweep} curves]({curves.name})", ""]
         if kind == "beta_sweep" or _has_beta_grid(sdf):
             beta = plot_beta(sdf, out / f"{sweep}_beta.png", title)
-            files.append(beta)
+            files += [beta, beta.with_suffix(".pdf")]
             md += [f"![{sweep} beta]({beta.name})", ""]
     write_bytes(str(out / "report.md"), "\n".join(md).encode())
     files.append(out / "report.md")

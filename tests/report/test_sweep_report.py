@@ -75,25 +75,64 @@ def test_metric_is_win_rate_where_the_task_reports_wins():
     )
 
 
-def test_final_table_mean_std_and_bold_best():
+RETURN_COL = "builtin/same_action (greedy team return (per episode))"
+
+
+def _ci(values):
+    """The interval, computed here with scipy directly."""
+    from scipy import stats
+
+    res = stats.bootstrap(
+        (np.asarray(values, float),),
+        np.mean,
+        confidence_level=0.95,
+        n_resamples=2000,
+        method="percentile",
+        rng=np.random.default_rng(0),
+    )
+    return res.confidence_interval.low, res.confidence_interval.high
+
+
+def test_final_table_mean_ci_and_bold_best():
     df = _sweep(runs=("mappo", "mappo-rsp", "mappo-noid"))
     df["sweep"] = "s"
     table, metrics = final_table(df)
-    col = "builtin/same_action (test return)"
     assert metrics["builtin/same_action"] == "eval_episode_return_mean"
-    # Seeds 0, 1, 2 -> mean r*10 + 1, sample std 1.
-    assert table.loc["mappo", col] == "1.000 +- 1.000 (3)"
-    assert table.loc["mappo-rsp", col] == "11.000 +- 1.000 (3)"
-    assert table.loc["mappo-noid", col] == "**21.000 +- 1.000 (3)**"
-    assert sum("**" in v for v in table[col]) == 1
+    # Seeds 0, 1, 2 -> values r*10 + (0, 1, 2): mean r*10 + 1 and its bootstrap CI.
+    for r, run in enumerate(("mappo", "mappo-rsp", "mappo-noid")):
+        lo, hi = _ci([r * 10, r * 10 + 1, r * 10 + 2])
+        text = f"{r * 10 + 1:.3f} [{lo:.3f}, {hi:.3f}] (n=3)"
+        want = f"**{text}**" if run == "mappo-noid" else text
+        assert table.loc[run, RETURN_COL] == want
+        assert r * 10 <= lo < r * 10 + 1 < hi <= r * 10 + 2
+    assert sum("**" in v for v in table[RETURN_COL]) == 1
 
 
 def test_incomplete_trials_do_not_count():
     df = _sweep()
     df.loc[(df["run"] == "mappo-rsp") & (df["seed"] == 2), "trial_complete"] = False
     table, _ = final_table(df)
-    cell = table.loc["mappo-rsp", "builtin/same_action (test return)"]
-    assert cell == "**10.500 +- 0.707 (2)**"  # Seeds 0 and 1 only.
+    cell = table.loc["mappo-rsp", RETURN_COL]
+    # Seeds 0 and 1 only: below 3 seeds the mean and no interval.
+    assert cell == "**10.500 (n=2)**"
+
+
+def test_seed_ci_rules():
+    from rsp_rllib.report.stats import MIN_SEEDS_FOR_CI, iqm, seed_ci
+
+    assert MIN_SEEDS_FOR_CI == 3
+    mean, lo, hi = seed_ci([1.0, 2.0])
+    assert mean == 1.5 and np.isnan(lo) and np.isnan(hi)
+    assert seed_ci([0.5, 0.5, 0.5, float("nan")]) == (0.5, 0.5, 0.5)
+    assert all(np.isnan(seed_ci([])))
+    # A 95% interval of the mean covers the true mean about 95% of the time.
+    rng = np.random.default_rng(1)
+    covered = 0
+    for _ in range(200):
+        _, lo, hi = seed_ci(rng.normal(0.0, 1.0, size=20))
+        covered += lo <= 0.0 <= hi
+    assert 0.85 <= covered / 200 <= 0.99
+    assert iqm([1, 2, 3, 4, 100]) == 3.0
 
 
 def test_report_files(tmp_path):
@@ -111,9 +150,12 @@ def test_report_files(tmp_path):
     out = tmp_path / "report"
     names = sorted(p.name for p in out.iterdir())
     assert names == [
+        "abl_curves.pdf",
         "abl_curves.png",
         "abl_final.md",
+        "beta_beta.pdf",
         "beta_beta.png",
+        "beta_curves.pdf",
         "beta_curves.png",
         "beta_final.md",
         "report.md",
@@ -121,11 +163,13 @@ def test_report_files(tmp_path):
     for png in out.glob("*.png"):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert png.stat().st_size > 10_000  # Not an empty canvas.
+    for pdf in out.glob("*.pdf"):
+        assert pdf.read_bytes()[:5] == b"%PDF-"
     md = (out / "report.md").read_text()
     assert "## abl (ablation)" in md and "## beta (beta_sweep)" in md
     assert "![abl curves](abl_curves.png)" in md
     abl = (out / "abl_final.md").read_text()
-    assert abl in md and "**11.000 +- 1.000 (3)**" in abl and "21.000" not in abl
+    assert abl in md and "**11.000 [" in abl and "21.000" not in abl
 
 
 def test_report_refuses_bad_input(tmp_path, capsys):
@@ -175,3 +219,33 @@ def test_report_names_a_damaged_or_foreign_file_and_goes_on(tmp_path, capsys):
         read_results(str(storage), strict=True)
     with pytest.raises(ValueError, match="neither a sweep results dataset"):
         read_results(str(tmp_path / "report"))
+
+
+def test_one_look_for_every_figure(tmp_path):
+    from rsp_rllib.report import plot_curves
+    from rsp_rllib.report.style import VARIANT_COLORS, algo_style, ideal_values
+
+    # RSP has one colour on both bases; the base sets the line style.
+    assert algo_style("mappo-rsp")["color"] == VARIANT_COLORS["rsp"]
+    assert algo_style("qmix-rsp") == {"color": VARIANT_COLORS["rsp"], "ls": "--"}
+    assert algo_style("mappo")["color"] == algo_style("qmix")["color"]
+    assert ideal_values("builtin/distinct_roles") == {"return": 25.0, "rsa": 1 / 3}
+    assert ideal_values("builtin/same_action") == {"return": 25.0, "rsa": 1.0}
+    # plot_curves writes the PNG and the PDF.
+    rows = [
+        {
+            "env": "builtin/same_action",
+            "algo": a,
+            "seed": s,
+            "iteration": i,
+            "env_steps": 1000 * i,
+            "episode_return_mean": i + s,
+            "rsa_mean": 0.5,
+        }
+        for a in ("mappo", "mappo-rsp")
+        for s in range(3)
+        for i in range(1, 4)
+    ]
+    png = plot_curves(pd.DataFrame(rows), tmp_path / "c.png", title="t")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "c.pdf").read_bytes()[:5] == b"%PDF-"

@@ -1,0 +1,125 @@
+"""One look for every figure: colours per variant, the seed band, sizes, files.
+
+* Colour per variant (``AlgoVariant.variant``) and line style per base method, so
+  MAPPO-RSP and QMIX-RSP share RSP's colour and a variant looks the same in every
+  figure (``algo_style``).
+* One band: the mean over seeds with its bootstrap 95% confidence interval
+  (``rsp_rllib.report.stats.seed_ci``); with fewer than 3 seeds no band, and the
+  figure's title says so.
+* Paper widths (one column 3.5 in, two columns 7.2 in), 8-9 pt text.
+* Every figure is written as PNG (300 dpi) and PDF (vector), atomically.
+* Reference lines for ideal values (a task's ideal return and RSA).
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+from rsp_rllib.sweeps.storage import write_bytes
+
+#: Colour per variant (registry ``AlgoVariant.variant``).
+VARIANT_COLORS = {
+    "rsp": "#d62728",
+    "rsp-no-pref": "#ff7f0e",
+    "rsp-no-gate": "#9467bd",
+    "shared+id": "#1f77b4",
+    "shared": "#2ca02c",
+    "no-sharing": "#8c564b",
+    "vdn": "#7f7f7f",
+}
+#: Line style per base method (QMIX dashed, MAPPO solid, as two families).
+BASE_STYLES = {"mappo": "-", "qmix": "--"}
+#: Figure widths in inches: one paper column, two columns.
+COLUMN_WIDTH, FULL_WIDTH = 3.5, 7.2
+#: Band opacity.
+BAND_ALPHA = 0.2
+#: Reference-line look.
+REFERENCE_STYLE = {"color": "0.35", "ls": ":", "lw": 1.0}
+
+
+def paper_rc() -> dict[str, Any]:
+    """matplotlib settings for paper-size figures (use with ``rc_context``)."""
+    return {
+        "font.size": 8,
+        "axes.titlesize": 8.5,
+        "axes.labelsize": 8,
+        "legend.fontsize": 7.5,
+        "xtick.labelsize": 7,
+        "ytick.labelsize": 7,
+        "lines.linewidth": 1.4,
+        "axes.spines.top": False,
+        "axes.spines.right": False,
+        "axes.grid": True,
+        "grid.alpha": 0.3,
+        "pdf.fonttype": 42,  # TrueType in the PDF (editable text).
+    }
+
+
+def algo_style(algo: str) -> dict[str, Any]:
+    """``{"color", "ls"}`` of a registered algorithm name (e.g. "qmix-rsp"); an
+    unknown name gets matplotlib's next colour and a solid line."""
+    from rsp_rllib.algorithms.registry import ALGORITHMS
+
+    variant = ALGORITHMS.get(algo)
+    if variant is None:
+        return {"color": None, "ls": "-"}
+    return {
+        "color": VARIANT_COLORS.get(variant.variant),
+        "ls": BASE_STYLES.get(variant.base, "-"),
+    }
+
+
+def ideal_values(task: str) -> dict[str, float]:
+    """A registered task's ideal values: ``{"return": ..., "rsa": ...}`` (the ones
+    it declares; empty for an unregistered task)."""
+    from rsp_rllib.envs.registry import get_task
+
+    try:
+        spec = get_task(task)
+    except (KeyError, ValueError):
+        return {}
+    out: dict[str, float] = {}
+    if spec.ideal_return is not None:
+        out["return"] = float(spec.ideal_return)
+    if spec.ideal_rsa is not None:
+        out["rsa"] = {"1": 1.0, "1/n": 1.0 / spec.n_agents}.get(
+            spec.ideal_rsa, float("nan")
+        )
+    return out
+
+
+def reference_line(ax: Any, y: float, label: str) -> None:
+    """A dotted horizontal line at ``y`` with a small label at its right end."""
+    if y != y:  # NaN: nothing to draw.
+        return
+    ax.axhline(y, **REFERENCE_STYLE, zorder=0)
+    ax.annotate(
+        label,
+        xy=(1.0, y),
+        xycoords=("axes fraction", "data"),
+        xytext=(-2, 2),
+        textcoords="offset points",
+        ha="right",
+        va="bottom",
+        fontsize=6.5,
+        color=REFERENCE_STYLE["color"],
+    )
+
+
+def save_figure(fig: Any, png_path: str | Path) -> list[str]:
+    """Writes ``fig`` as ``png_path`` (300 dpi) and the same name ``.pdf``.
+
+    Returns:
+        The two paths.
+    """
+    png = str(png_path)
+    pdf = png[: -len(".png")] + ".pdf" if png.endswith(".png") else png + ".pdf"
+    written = []
+    for path, fmt in ((png, "png"), (pdf, "pdf")):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt, dpi=300, bbox_inches="tight")
+        write_bytes(path, buf.getvalue())
+        written.append(path)
+    return written
