@@ -325,6 +325,49 @@ def default_out(results: str) -> str:
     return str(p.parent / "report")
 
 
+#: What a run's report plots: (progress column, axis label with units).
+RUN_METRICS = (
+    ("episode_return_mean", "team return, training (per episode)"),
+    ("rsa_mean", "RSA, training (fraction of agents)"),
+    ("eval_episode_return_mean", "greedy team return (per episode)"),
+    ("rsp_gate_mean", "gate g, mean (0 shared .. 1 individual)"),
+)
+
+
+def is_run_folder(path: str | Path) -> bool:
+    """Whether ``path`` is an ``rsp-rllib train --out`` folder (progress.parquet)."""
+    return (Path(path) / "progress.parquet").is_file()
+
+
+def write_run_report(run_dir: str | Path, out_dir: str | Path) -> list[Path]:
+    """A single run's report: ``curves.png`` / ``.pdf`` (the ``RUN_METRICS`` it
+    logged, over env steps) and ``report.md`` (its summary.json as a table)."""
+    import json
+
+    from rsp_rllib.report.curves import load_runs, plot_curves
+
+    run_dir, out = Path(run_dir), Path(out_dir)
+    df = load_runs([run_dir])
+    if df.empty:
+        raise ValueError(f"{run_dir}/progress.parquet has no rows")
+    metrics = tuple(
+        (col, label)
+        for col, label in RUN_METRICS
+        if col in df and df[col].notna().any()
+    )
+    algo, env = df["algo"].iloc[0], df["env"].iloc[0]
+    png = plot_curves(df, out / "curves.png", metrics=metrics, title=f"{algo} on {env}")
+    md = [f"# {algo} on {env} (seed {int(df['seed'].iloc[0])})", ""]
+    summary = run_dir / "summary.json"
+    if summary.is_file():
+        data = json.loads(summary.read_text())
+        flat = {k: v for k, v in data.items() if not isinstance(v, (dict, list))}
+        md += [pd.Series(flat, name="value").to_frame().to_markdown(), ""]
+    md += [f"![curves]({png.name})", ""]
+    write_bytes(str(out / "report.md"), "\n".join(md).encode())
+    return [png, png.with_suffix(".pdf"), out / "report.md"]
+
+
 def main_report(results: str, out: str | None = None) -> int:
     """``rsp-rllib report``: returns the exit status."""
     from rsp_rllib.sweeps.results import read_results
@@ -339,6 +382,12 @@ def main_report(results: str, out: str | None = None) -> int:
         print(f"rsp-rllib report: error: no results at {results}", file=sys.stderr)
         return 2
     try:
+        if not is_uri(results) and is_run_folder(results):
+            # One run's --out folder: its own report, next to it by default.
+            files = write_run_report(results, out or str(Path(results) / "report"))
+            for f in files:
+                print(f)
+            return 0
         df = read_results(results)
         files = write_report(df, out or default_out(results))
     except ValueError as e:

@@ -259,8 +259,9 @@ def read_results(path: str, *, strict: bool = False) -> pd.DataFrame:
             raise ValueError(
                 f"{path} is neither a sweep results dataset (a folder of "
                 f"'{PARTITION}=NAME' partitions, written by `rsp-rllib sweep "
-                "--results`), one of its partitions, nor a Tune storage folder "
-                "holding one (STORAGE/rsp_results)"
+                "--results`), one of its partitions, a Tune storage folder "
+                "holding one (STORAGE/rsp_results), nor (for `rsp-rllib report`) "
+                "a run folder of `rsp-rllib train --out` (progress.parquet)"
             )
         df = pd.read_parquet(path)
         df[PARTITION] = df[PARTITION].astype(str)

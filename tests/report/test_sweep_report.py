@@ -249,3 +249,41 @@ def test_one_look_for_every_figure(tmp_path):
     png = plot_curves(pd.DataFrame(rows), tmp_path / "c.png", title="t")
     assert png.read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "c.pdf").read_bytes()[:5] == b"%PDF-"
+
+
+def test_report_of_a_single_run_folder(tmp_path, capsys):
+    """`rsp-rllib report OUT` on a train run's --out folder: its curves and table."""
+    import json
+
+    from rsp_rllib.report.sweep_report import main_report
+
+    run = tmp_path / "run"
+    run.mkdir()
+    rows = [
+        {
+            "algo": "mappo-rsp",
+            "env": "builtin/same_action",
+            "seed": 0,
+            "iteration": i,
+            "env_steps": 2000 * i,
+            "episode_return_mean": 10.0 + i,
+            "rsa_mean": 0.8,
+            "eval_episode_return_mean": 20.0 if i == 3 else None,
+            "rsp_gate_mean": 0.3,
+        }
+        for i in range(1, 4)
+    ]
+    pd.DataFrame(rows).to_parquet(run / "progress.parquet")
+    (run / "summary.json").write_text(json.dumps({"algo": "mappo-rsp", "seed": 0}))
+    assert main_report(str(run)) == 0
+    out = run / "report"
+    assert sorted(p.name for p in out.iterdir()) == [
+        "curves.pdf",
+        "curves.png",
+        "report.md",
+    ]
+    assert "| algo" in (out / "report.md").read_text()
+    # Neither a run nor a dataset: the error says what was expected.
+    (tmp_path / "empty").mkdir()
+    assert main_report(str(tmp_path / "empty")) == 2
+    assert "a run folder of `rsp-rllib train --out`" in capsys.readouterr().err
