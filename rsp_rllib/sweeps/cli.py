@@ -144,6 +144,13 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
         help="continue an interrupted sweep from its checkpoints (same options)",
     )
     p.add_argument(
+        "--collect",
+        action="store_true",
+        help="run nothing: write the results dataset from what the sweep's Tune "
+        "storage holds so far (beside a running sweep, or after a kill; same "
+        "options as the sweep)",
+    )
+    p.add_argument(
         "--max-concurrent",
         type=_pos_int,
         default=None,
@@ -229,7 +236,7 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
     results = absolute(args.results) if args.results else join(storage, RESULTS_DIRNAME)
     try:
         plan = _plan(sweep, args)  # Validates every name and number first.
-        if args.resume:
+        if args.resume or args.collect:
             saved = load_plan(storage, plan.name)
             _check_same_grid(saved, plan)
             plan = saved
@@ -254,6 +261,9 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
         df = collect(grids)
         written["path"] = write_results(df, results, plan.name)
         written["df"] = df
+
+    if args.collect:
+        return _collect_only(plan, storage, results)
 
     from rsp_rllib.run_folder import RunFolderError, run_lock
     from rsp_rllib.sweeps.storage import is_uri
@@ -304,6 +314,31 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
         flush=True,
     )
     return 0 if n_ok == plan.num_trials else 1
+
+
+def _collect_only(plan: SweepPlan, storage: str, results: str) -> int:
+    """``--collect``: the dataset from Tune's storage, nothing run."""
+    from rsp_rllib.sweeps.results import collect, write_results
+    from rsp_rllib.sweeps.tuner import collect_grids
+
+    grids = collect_grids(plan, storage)
+    if not grids:
+        print(
+            f"rsp-rllib sweep: error: no experiment of sweep {plan.name!r} under "
+            f"{storage}",
+            file=sys.stderr,
+        )
+        return 2
+    df = collect(grids)
+    path = write_results(df, results, plan.name)
+    trials = df.groupby("trial_id")["trial_complete"].first()
+    print(
+        f"[sweep] {plan.name}: collected {len(trials)} trials "
+        f"({int(trials.sum())} complete of {plan.num_trials}), {len(df)} rows -> "
+        f"{path}",
+        flush=True,
+    )
+    return 0
 
 
 def main(sweep: str, argv: list[str] | None = None) -> int:

@@ -238,6 +238,24 @@ def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
     return space
 
 
+def collect_grids(plan: SweepPlan, storage: str) -> list[Any]:
+    """The ResultGrids of the plan's experiments found under ``storage``, read from
+    Tune's experiment state without running anything (finished trials, and the
+    unfinished ones up to their last reported iteration). Works beside a running
+    sweep (Tune rewrites its state every few seconds) and after a kill."""
+    from ray import tune
+
+    grids = []
+    for exp in experiments(plan):
+        path = join(storage, exp.name)
+        if tune.Tuner.can_restore(path):
+            tuner = tune.Tuner.restore(
+                path, trainable=exp.trainable, param_space=param_space(plan, exp)
+            )
+            grids.append(tuner.get_results())
+    return grids
+
+
 def trial_name(trial: Any) -> str:
     """``<run>:<task>:s<seed>`` (Tune's trial name in tables and logs)."""
     s = trial.config[SWEEP_KEY]

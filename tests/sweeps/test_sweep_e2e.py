@@ -1,5 +1,7 @@
 """`rsp-rllib sweep` then `rsp-rllib report`, end to end on a tiny real sweep."""
 
+import shutil
+
 import pandas as pd
 from ray.tune.utils.log import set_verbosity
 
@@ -73,6 +75,18 @@ def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):
         again.sort_values(["trial_id", "iteration"]).reset_index(drop=True),
         df.sort_values(["trial_id", "iteration"]).reset_index(drop=True),
     )
+    # --collect rewrites the same dataset from Tune's storage, running nothing.
+    shutil.rmtree(results)
+    assert main([*argv, "--collect"]) == 0
+    assert "[sweep] e2e: collected 2 trials (2 complete of 2), 6 rows" in (
+        capsys.readouterr().out
+    )
+    pd.testing.assert_frame_equal(
+        read_results(str(results))
+        .sort_values(["trial_id", "iteration"])
+        .reset_index(drop=True),
+        df.sort_values(["trial_id", "iteration"]).reset_index(drop=True),
+    )
     # --resume with other options names the difference.
     assert main([*argv[:-2], "--budget", "8000", "--resume"]) == 2
     assert "budget: saved 6000, given 8000" in capsys.readouterr().err
@@ -80,12 +94,13 @@ def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):
     assert main(["report", str(results)]) == 0
     report = storage / "report"
     assert {p.name for p in report.iterdir()} == {
+        "e2e_curves.pdf",
         "e2e_curves.png",
         "e2e_final.md",
         "report.md",
     }
     table = (report / "e2e_final.md").read_text()
-    assert "mappo-rsp" in table and "(1)" in table
+    assert "mappo-rsp" in table and "(n=1)" in table
 
 
 def test_sweep_bad_input_fails_before_ray(capsys, tmp_path):

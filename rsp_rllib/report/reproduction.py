@@ -1,0 +1,315 @@
+"""The paper's three claims against a sweep dataset: ``runs.csv``, curves, verdicts.
+
+``python -m rsp_rllib.report.reproduction RESULTS --out results/reproduction``
+reads a results dataset (``rsp-rllib sweep ... --results RESULTS``) and writes
+
+* ``runs.csv``: one row per finished run (``RUN_COLUMNS``);
+* ``<task>_curves.png`` / ``.pdf``: RSA during training and the greedy win rate
+  (or return) per algorithm, mean and bootstrap 95% CI over seeds;
+* ``claims.md``: each claim of the paper (``../shared`` spec RSP.md, "The paper's
+  claims") next to what the data says, with a verdict computed from the data:
+  "holds", "does not hold" or "cannot tell" (too few seeds, runs missing, or the
+  intervals overlap), and the numbers behind it.
+
+Nothing in the outputs is typed by hand: a rerun on a grown dataset rewrites them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rsp_rllib.report.stats import MIN_SEEDS_FOR_CI, format_ci, seed_ci
+from rsp_rllib.sweeps.storage import write_bytes
+
+#: Columns of ``runs.csv`` (one row per finished run).
+RUN_COLUMNS = [
+    "env",
+    "algo",
+    "beta",
+    "seed",
+    "env_steps",
+    "eval_win_rate",
+    "eval_return_mean",
+    "eval_rsa_mean",
+    "rsa_mean_last",
+    "rsa_std_over_iters",
+    "wall_s",
+    "sweep",
+    "trial_id",
+]
+#: The paper's claims (RSP.md), as the table names them.
+CLAIMS = {
+    1: "1: sharing keeps RSA high and stable; RSP matches or beats the base",
+    2: "2: the bases' RSA drifts; RSP's is lower and stable, and it wins more",
+    3: "3: no weight network hurts; no preference loss slows convergence",
+}
+#: The base methods and their RSP variants, as claim 1 / 2 compare them.
+PAIRS = (("mappo", "mappo-rsp"), ("qmix", "qmix-rsp"))
+#: Claim 3's ablations of each RSP variant.
+ABLATIONS = {
+    "mappo-rsp": ("mappo-rsp-nogate", "mappo-rsp-nopref"),
+    "qmix-rsp": ("qmix-rsp-nogate", "qmix-rsp-nopref"),
+}
+
+
+def runs_table(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per finished trial of a results dataset (``RUN_COLUMNS``).
+
+    ``eval_*``: the trial's last greedy evaluation; ``rsa_mean_last``: training RSA
+    of its last iteration; ``rsa_std_over_iters``: the std of training RSA over its
+    second half of iterations (how much it moves once training is under way);
+    ``wall_s``: Tune's ``time_total_s`` at the end.
+    """
+    done = df[df["trial_complete"]]
+    rows = []
+    for trial_id, g in done.groupby("trial_id", sort=False):
+        g = g.sort_values("iteration")
+        evals = g.dropna(subset=["eval_num_episodes"])
+        last_eval = evals.iloc[-1] if len(evals) else None
+        rsa = g["rsa_mean"].dropna()
+        second_half = rsa.iloc[len(rsa) // 2 :]
+        rows.append(
+            {
+                "env": g["task"].iloc[0],
+                "algo": g["algo"].iloc[0],
+                "beta": g["beta"].iloc[0],
+                "seed": int(g["seed"].iloc[0]),
+                "env_steps": int(g["env_steps"].max()),
+                "eval_win_rate": _get(last_eval, "eval_win_rate"),
+                "eval_return_mean": _get(last_eval, "eval_episode_return_mean"),
+                "eval_rsa_mean": _get(last_eval, "eval_rsa_mean"),
+                "rsa_mean_last": float(rsa.iloc[-1]) if len(rsa) else math.nan,
+                "rsa_std_over_iters": (
+                    float(second_half.std(ddof=0)) if len(second_half) else math.nan
+                ),
+                "wall_s": float(g["time_total_s"].max()),
+                "sweep": g["sweep"].iloc[0] if "sweep" in g else "",
+                "trial_id": trial_id,
+            }
+        )
+    out = pd.DataFrame(rows, columns=RUN_COLUMNS)
+    return out.sort_values(["env", "algo", "seed"]).reset_index(drop=True)
+
+
+def check_one_setting(runs: pd.DataFrame) -> None:
+    """ValueError unless every (env, algo) ran with one beta: the claims compare
+    algorithms, and pooling several betas' seeds would hide that."""
+    betas = runs.groupby(["env", "algo"])["beta"].nunique(dropna=True)
+    mixed = betas[betas > 1]
+    if len(mixed):
+        raise ValueError(
+            "the dataset holds several betas for "
+            f"{[f'{e}/{a}' for e, a in mixed.index]}: give a dataset (or one sweep "
+            "partition) with one beta per algorithm"
+        )
+
+
+def _get(row, col: str) -> float:
+    if row is None or col not in row or pd.isna(row[col]):
+        return math.nan
+    return float(row[col])
+
+
+def _metric(runs: pd.DataFrame) -> str:
+    """Greedy win rate where the task reports wins, else greedy return."""
+    return (
+        "eval_win_rate" if runs["eval_win_rate"].notna().any() else "eval_return_mean"
+    )
+
+
+def _values(runs: pd.DataFrame, env: str, algo: str, col: str) -> list[float]:
+    sel = runs[(runs["env"] == env) & (runs["algo"] == algo)][col].dropna()
+    return sel.tolist()
+
+
+def compare(a: list[float], b: list[float]) -> str:
+    """ "higher" / "lower" (b against a: the two CIs apart), "same" (overlap), or
+    "cannot tell" (fewer than ``MIN_SEEDS_FOR_CI`` seeds on a side)."""
+    if len(a) < MIN_SEEDS_FOR_CI or len(b) < MIN_SEEDS_FOR_CI:
+        return "cannot tell"
+    _, alo, ahi = seed_ci(a)
+    _, blo, bhi = seed_ci(b)
+    if blo > ahi:
+        return "higher"
+    if bhi < alo:
+        return "lower"
+    return "same"
+
+
+def claims(runs: pd.DataFrame, smax_tasks, grf_tasks) -> pd.DataFrame:
+    """One row per (claim, task, base): the paper's statement, the numbers and the
+    verdict, from ``runs`` (``runs_table``)."""
+    rows = []
+    for env in smax_tasks:
+        for base, rsp in PAIRS:
+            col = (
+                _metric(runs[runs["env"] == env])
+                if (runs["env"] == env).any()
+                else "eval_win_rate"
+            )
+            b_win, r_win = _values(runs, env, base, col), _values(runs, env, rsp, col)
+            b_rsa = _values(runs, env, base, "rsa_mean_last")
+            b_std = _values(runs, env, base, "rsa_std_over_iters")
+            win = compare(b_win, r_win)
+            stable = (
+                "cannot tell"
+                if len(b_rsa) < MIN_SEEDS_FOR_CI
+                else ("yes" if np.mean(b_std) < 0.05 else "no")
+            )
+            verdict = (
+                "cannot tell"
+                if "cannot tell" in (win, stable)
+                else (
+                    "holds"
+                    if win in ("higher", "same") and stable == "yes"
+                    else "does not hold"
+                )
+            )
+            rows.append(
+                {
+                    "claim": CLAIMS[1],
+                    "task": env,
+                    "base": base,
+                    "measured": (
+                        f"{base} RSA {format_ci(b_rsa)} (std over iters "
+                        f"{np.mean(b_std) if b_std else math.nan:.3f}); {col}: "
+                        f"{base} {format_ci(b_win)}, {rsp} {format_ci(r_win)} "
+                        f"(RSP {win})"
+                    ),
+                    "verdict": verdict,
+                }
+            )
+    for env in grf_tasks:
+        for base, rsp in PAIRS:
+            col = "eval_win_rate"
+            b_win, r_win = _values(runs, env, base, col), _values(runs, env, rsp, col)
+            b_std = _values(runs, env, base, "rsa_std_over_iters")
+            r_std = _values(runs, env, rsp, "rsa_std_over_iters")
+            b_rsa = _values(runs, env, base, "rsa_mean_last")
+            r_rsa = _values(runs, env, rsp, "rsa_mean_last")
+            parts = [
+                compare(b_win, r_win),
+                compare(b_rsa, r_rsa),
+                compare(b_std, r_std),
+            ]
+            if "cannot tell" in parts:
+                verdict = "cannot tell"
+            elif parts[0] == "higher" and parts[1] == "lower" and parts[2] != "higher":
+                verdict = "holds"
+            elif parts[0] == "same":
+                verdict = "cannot tell"
+            else:
+                verdict = "does not hold"
+            rows.append(
+                {
+                    "claim": CLAIMS[2],
+                    "task": env,
+                    "base": base,
+                    "measured": (
+                        f"win: {base} {format_ci(b_win)}, {rsp} {format_ci(r_win)} "
+                        f"(RSP {parts[0]}); RSA: {format_ci(b_rsa)} vs "
+                        f"{format_ci(r_rsa)} (RSP {parts[1]}); RSA std over "
+                        f"iters: {format_ci(b_std, 3)} vs {format_ci(r_std, 3)} "
+                        f"(RSP {parts[2]})"
+                    ),
+                    "verdict": verdict,
+                }
+            )
+    for env in smax_tasks[:1]:
+        for rsp, (nogate, nopref) in ABLATIONS.items():
+            col = "eval_win_rate"
+            full = _values(runs, env, rsp, col)
+            ng, npf = _values(runs, env, nogate, col), _values(runs, env, nopref, col)
+            gate = compare(full, ng)
+            pref = compare(full, npf)
+            if "cannot tell" in (gate, pref):
+                verdict = "cannot tell"
+            elif gate == "lower":
+                verdict = "holds (weight network)"
+            else:
+                verdict = "does not hold" if gate == "higher" else "cannot tell"
+            rows.append(
+                {
+                    "claim": CLAIMS[3],
+                    "task": env,
+                    "base": rsp,
+                    "measured": (
+                        f"{col}: {rsp} {format_ci(full)}, {nogate} {format_ci(ng)} "
+                        f"({gate}), {nopref} {format_ci(npf)} ({pref})"
+                    ),
+                    "verdict": verdict,
+                }
+            )
+    return pd.DataFrame(rows, columns=["claim", "task", "base", "measured", "verdict"])
+
+
+def write_reproduction(
+    results: str, out_dir: str | Path, *, smax_tasks=None, grf_tasks=None
+) -> list[Path]:
+    """Writes runs.csv, the curves and claims.md for the dataset at ``results``."""
+    from rsp_rllib.report.sweep_report import plot_sweep_curves
+    from rsp_rllib.sweeps.results import read_results
+
+    df = read_results(results)
+    out = Path(out_dir)
+    runs = runs_table(df)
+    check_one_setting(runs)
+    tasks = sorted(df["task"].unique())
+    smax_tasks = smax_tasks or [t for t in tasks if t.startswith("smax/")]
+    grf_tasks = grf_tasks or [t for t in tasks if t.startswith("grf/")]
+    files = [out / "runs.csv"]
+    write_bytes(str(files[0]), runs.to_csv(index=False).encode())
+    for task in tasks:
+        png = out / f"{task.replace('/', '_')}_curves.png"
+        plot_sweep_curves(df[df["task"] == task], png, task)
+        files += [png, png.with_suffix(".pdf")]
+    table = claims(runs, smax_tasks, grf_tasks)
+    done = runs.groupby(["env", "algo"]).agg(
+        seeds=("seed", "nunique"), env_steps=("env_steps", "min")
+    )
+    md = [
+        "# The paper's claims against the data",
+        "",
+        f"Written by `python -m rsp_rllib.report.reproduction {results} --out "
+        f"{out_dir}` from {len(runs)} finished runs. Verdicts: the RSP variant's "
+        "bootstrap 95% CI over seeds against the base's (apart = higher / lower, "
+        "overlapping = same); fewer than 3 seeds or missing runs = cannot tell.",
+        "",
+        table.to_markdown(index=False),
+        "",
+        "Finished runs per task and algorithm (seeds, smallest budget reached):",
+        "",
+        done.to_markdown(),
+        "",
+    ]
+    write_bytes(str(out / "claims.md"), "\n".join(md).encode())
+    files.append(out / "claims.md")
+    return files
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m rsp_rllib.report.reproduction",
+        description=__doc__.split("\n")[0],
+    )
+    p.add_argument("results", help="results dataset (rsp-rllib sweep --results)")
+    p.add_argument("--out", required=True, help="output folder")
+    args = p.parse_args(argv)
+    try:
+        files = write_reproduction(args.results, args.out)
+    except ValueError as e:
+        print(f"reproduction: error: {e}", file=sys.stderr)
+        return 2
+    for f in files:
+        print(f)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,121 @@
+"""The reproduction report: runs.csv and verdicts computed from a dataset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rsp_rllib.report.reproduction import (
+    CLAIMS,
+    RUN_COLUMNS,
+    check_one_setting,
+    claims,
+    compare,
+    runs_table,
+    write_reproduction,
+)
+from rsp_rllib.sweeps.results import SCHEMA, write_results
+
+COLUMNS = [f.name for f in SCHEMA if f.name != "sweep"]
+
+
+def _dataset(win: dict[str, float], rsa: dict[str, float], wobble: dict[str, float]):
+    """3 seeds x 4 iterations per (task, algo): training RSA rsa[algo] +- wobble,
+    final greedy win rate win[algo] + seed noise."""
+    rows = []
+    for task in ("smax/smacv2_5_units", "grf/academy_3_vs_1_with_keeper"):
+        for k, algo in enumerate(win):
+            for seed in range(3):
+                for it in range(1, 5):
+                    row = dict.fromkeys(COLUMNS)
+                    row.update(
+                        sweep_kind="paper_grid",
+                        experiment="e",
+                        trial_id=f"{task}-{algo}-{seed}",
+                        run=algo,
+                        run_index=k,
+                        algo=algo,
+                        base=algo.split("-")[0],
+                        variant="rsp" if "rsp" in algo else "shared+id",
+                        task=task,
+                        beta=0.1 if "rsp" in algo else None,
+                        seed=seed,
+                        budget=4000,
+                        trial_status="ok",
+                        trial_complete=True,
+                        iteration=it,
+                        env_steps=1000.0 * it,
+                        time_total_s=10.0 * it,
+                        rsa_mean=rsa[algo] + wobble[algo] * (-1) ** it,
+                    )
+                    if it in (2, 4):
+                        row.update(
+                            eval_num_episodes=32,
+                            eval_win_rate=win[algo] + 0.01 * seed,
+                            eval_episode_return_mean=1.0,
+                            eval_rsa_mean=rsa[algo],
+                        )
+                    rows.append(row)
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+WIN = {"mappo": 0.2, "mappo-rsp": 0.6, "qmix": 0.5, "qmix-rsp": 0.5}
+RSA = {"mappo": 0.9, "mappo-rsp": 0.5, "qmix": 0.9, "qmix-rsp": 0.5}
+WOBBLE = {"mappo": 0.01, "mappo-rsp": 0.01, "qmix": 0.01, "qmix-rsp": 0.01}
+
+
+def test_runs_table_one_row_per_finished_run():
+    df = _dataset(WIN, RSA, WOBBLE).assign(sweep="s")
+    df.loc[df["trial_id"].str.endswith("qmix-2"), "trial_complete"] = False
+    runs = runs_table(df)
+    assert list(runs.columns) == RUN_COLUMNS
+    assert len(runs) == 2 * 4 * 3 - 2  # Two unfinished qmix runs left out.
+    row = runs[(runs["algo"] == "mappo-rsp") & (runs["seed"] == 1)].iloc[0]
+    assert row["eval_win_rate"] == pytest.approx(0.61)  # The last evaluation.
+    assert row["env_steps"] == 4000 and row["wall_s"] == 40.0
+    assert row["rsa_std_over_iters"] == pytest.approx(0.01)  # Second half: +- 0.01.
+
+
+def test_verdicts_follow_the_intervals():
+    runs = runs_table(_dataset(WIN, RSA, WOBBLE).assign(sweep="s"))
+    table = claims(runs, ["smax/smacv2_5_units"], ["grf/academy_3_vs_1_with_keeper"])
+    got = {
+        (r.claim[0], r.task.split("/")[0], r.base): r.verdict
+        for r in table.itertuples()
+    }
+    assert got[("1", "smax", "mappo")] == "holds"  # RSP wins more, RSA stable.
+    assert got[("1", "smax", "qmix")] == "holds"  # Same win rate: matches.
+    assert got[("2", "grf", "mappo")] == "holds"  # Wins more, lower RSA.
+    assert got[("2", "grf", "qmix")] == "cannot tell"  # Same win rate.
+    assert got[("3", "smax", "mappo-rsp")] == "cannot tell"  # No ablation runs.
+    assert set(table["claim"]) == set(CLAIMS.values())
+    # A drifting base RSA breaks claim 1.
+    drift = runs_table(_dataset(WIN, RSA, {**WOBBLE, "mappo": 0.2}).assign(sweep="s"))
+    table = claims(drift, ["smax/smacv2_5_units"], [])
+    assert table.iloc[0]["verdict"] == "does not hold"
+
+
+def test_compare_needs_three_seeds_and_separated_intervals():
+    assert compare([0.1, 0.2], [0.5, 0.6, 0.7]) == "cannot tell"
+    assert compare([0.1, 0.11, 0.12], [0.5, 0.51, 0.52]) == "higher"
+    assert compare([0.5, 0.51, 0.52], [0.1, 0.11, 0.12]) == "lower"
+    assert compare([0.1, 0.5, 0.9], [0.2, 0.5, 0.8]) == "same"
+
+
+def test_written_files_and_mixed_betas(tmp_path):
+    df = _dataset(WIN, RSA, WOBBLE)
+    write_results(df, str(tmp_path / "data"), "repro")
+    files = write_reproduction(str(tmp_path / "data"), tmp_path / "out")
+    names = sorted(p.name for p in files)
+    assert "runs.csv" in names and "claims.md" in names
+    assert "smax_smacv2_5_units_curves.pdf" in names
+    csv = pd.read_csv(tmp_path / "out/runs.csv")
+    assert len(csv) == 24 and np.isfinite(csv["eval_win_rate"]).all()
+    md = (tmp_path / "out/claims.md").read_text()
+    assert "| holds" in md and "python -m rsp_rllib.report.reproduction" in md
+    mixed = runs_table(df.assign(sweep="s"))
+    first = mixed.index[mixed["algo"] == "mappo-rsp"][0]
+    mixed.loc[first, "beta"] = 1.0  # One seed with another beta.
+    with pytest.raises(ValueError, match="several betas"):
+        check_one_setting(mixed)
