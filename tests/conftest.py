@@ -27,3 +27,39 @@ def local_ray():
 def ray_start():
     """Starts Ray with 2 CPUs for one test module and always shuts it down."""
     yield from local_ray()
+
+
+# -- CI: run the extras' tests only, after the full suite ran without them -------
+#: File to which a run appends the node ids of the tests (and modules) it skipped.
+RECORD_SKIPPED_ENV = "RSP_TESTS_RECORD_SKIPPED"
+#: File of node ids: a run collects only those tests (and those modules' tests).
+ONLY_ENV = "RSP_TESTS_ONLY"
+
+
+def pytest_collectreport(report):
+    path = os.environ.get(RECORD_SKIPPED_ENV)
+    if path and report.skipped:  # A module-level importorskip.
+        with open(path, "a") as f:
+            f.write(report.nodeid + "\n")
+
+
+def pytest_runtest_logreport(report):
+    path = os.environ.get(RECORD_SKIPPED_ENV)
+    if path and report.skipped and report.when in ("setup", "call"):
+        with open(path, "a") as f:
+            f.write(report.nodeid + "\n")
+
+
+def pytest_collection_modifyitems(config, items):
+    path = os.environ.get(ONLY_ENV)
+    if not path:
+        return
+    with open(path) as f:
+        wanted = {line.strip() for line in f if line.strip()}
+    keep, drop = [], []
+    for item in items:
+        module = item.nodeid.split("::", 1)[0]
+        (keep if item.nodeid in wanted or module in wanted else drop).append(item)
+    if drop:
+        config.hook.pytest_deselected(items=drop)
+        items[:] = keep
