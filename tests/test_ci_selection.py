@@ -14,7 +14,12 @@ def _pytest(cwd: Path, **env: str) -> str:
     proc = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "."],
         cwd=cwd,
-        env={**os.environ, "PYTHONPATH": str(ROOT), **env},
+        # Not the outer run's own selection settings (CI sets them for the suite).
+        env={
+            **{k: v for k, v in os.environ.items() if not k.startswith("RSP_TESTS_")},
+            "PYTHONPATH": str(ROOT),
+            **env,
+        },
         capture_output=True,
         text=True,
         timeout=120,
