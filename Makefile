@@ -24,7 +24,7 @@ install: $(STAMP)
 # Google Research Football (the `football` extra): installs the Debian build
 # packages (FOOTBALL_APT=0 skips that step; needs root), builds the gfootball wheel
 # once into FOOTBALL_WHEEL_CACHE (outside the repo, so fresh clones reuse it) and
-# installs '.[football]' from it. Times of each step: README, Extras.
+# installs '.[football]' from it. Times of each step: docs/install.md.
 FOOTBALL_APT ?= 1
 FOOTBALL_WHEEL_CACHE ?= $(HOME)/.cache/rsp_rllib/wheels
 football: $(STAMP)
@@ -50,7 +50,7 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix rsp_rllib tests tuned_examples tune_sweeps
 
 # PYTHONHASHSEED=0: RLlib orders PPO's train batch by iterating a set, so only a
-# fixed hash seed makes a run's numbers repeat across processes (README, Reliability).
+# fixed hash seed makes a run's numbers repeat across processes (docs/reliability.md).
 demo: $(STAMP)
 	PYTHONHASHSEED=0 OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.demo --out demo_out
 

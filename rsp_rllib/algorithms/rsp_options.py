@@ -122,7 +122,7 @@ class RSPOptions:
             layers of its feed-forward trunk; MAPPO: each of its hidden layers), or
             the widths of its layers (QMIX's feed-forward trunk, MAPPO); None =
             the shared network's width. A narrower or shallower trunk makes RSP
-            cheaper and learned slower on the built-in tasks (README, Performance).
+            cheaper and learned slower on the built-in tasks (results/performance.md).
         individual_trunk: Kind of the individual trunk: "mlp" (feed-forward, no
             state) or "gru" (recurrent); None = the base method's default: QMIX
             "mlp" ([decision], see ``RSPRecurrentQNetwork``), MAPPO the kind of its

@@ -117,7 +117,7 @@ def import_gfootball(task: str = "The grf tasks") -> Any:
             f"imported ({err}). Build and install it with `{FOOTBALL_MAKE_TARGET}` "
             "(installs the Debian build packages, builds the gfootball 2.10.2 wheel "
             "once into a cache outside the repo, then installs "
-            f"'.[{FOOTBALL_EXTRA}]'); see the README."
+            f"'.[{FOOTBALL_EXTRA}]'); see docs/install.md."
         ) from err
     return football_env
 

@@ -2,7 +2,7 @@
 
 rMAPPO: the recurrent MAPPO of Yu et al. 2022 (``MAPPOConfig.recurrent()``).
 
-Needs the `football` extra: `make football` (see the README, Extras).
+Needs the `football` extra: `make football` (docs/install.md).
 
 How to run:
     .venv/bin/python tuned_examples/mappo/grf_mappo_rsp_3_vs_1_with_keeper.py \

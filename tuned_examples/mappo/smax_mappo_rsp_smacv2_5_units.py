@@ -2,7 +2,7 @@
 
 rMAPPO: the recurrent MAPPO of Yu et al. 2022 (``MAPPOConfig.recurrent()``).
 
-Needs the `smax` extra: `make smax` or `pip install -e '.[smax]'` (README, Extras).
+Needs the `smax` extra: `make smax` or `pip install -e '.[smax]'` (docs/install.md).
 
 How to run:
     .venv/bin/python tuned_examples/mappo/smax_mappo_rsp_smacv2_5_units.py \

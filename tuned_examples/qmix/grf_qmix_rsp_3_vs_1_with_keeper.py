@@ -1,6 +1,6 @@
 """QMIX-RSP on grf/academy_3_vs_1_with_keeper (Google Research Football).
 
-Needs the `football` extra: `make football` (see the README, Extras).
+Needs the `football` extra: `make football` (docs/install.md).
 
 How to run:
     .venv/bin/python tuned_examples/qmix/grf_qmix_rsp_3_vs_1_with_keeper.py \

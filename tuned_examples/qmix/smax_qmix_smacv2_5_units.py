@@ -1,6 +1,6 @@
 """QMIX on smax/smacv2_5_units (JaxMARL SMAX, SMACv2-style 5 vs 5).
 
-Needs the `smax` extra: `make smax` or `pip install -e '.[smax]'` (README, Extras).
+Needs the `smax` extra: `make smax` or `pip install -e '.[smax]'` (docs/install.md).
 
 How to run:
     .venv/bin/python tuned_examples/qmix/smax_qmix_smacv2_5_units.py \
