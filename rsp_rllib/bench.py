@@ -77,6 +77,23 @@ def _warm_up(algo, name: str, max_iterations: int = 50) -> None:
 PATHS = {"array": True, "rllib": False}
 
 
+#: Suffix of a MAPPO variant's bench name for its recurrent form (rMAPPO,
+#: ``MAPPOConfig.recurrent()``), e.g. "mappo-rsp@rmappo".
+RMAPPO_SUFFIX = "@rmappo"
+
+
+def build_bench_config(name: str, task: str, seed: int):
+    """The registry config of ``name`` on ``task`` (``NAME@rmappo``: its rMAPPO
+    form; plain MAPPO names are the feed-forward MAPPO on every task)."""
+    base = name.removesuffix(RMAPPO_SUFFIX)
+    cfg = get_algorithm(base).build(None).task(task).debugging(seed=seed)
+    if name.endswith(RMAPPO_SUFFIX):
+        if not hasattr(cfg, "recurrent"):
+            raise ValueError(f"{RMAPPO_SUFFIX} applies to MAPPO variants, not {base!r}")
+        cfg.recurrent()
+    return cfg
+
+
 def throughput(
     tasks,
     algos,
@@ -100,9 +117,7 @@ def throughput(
             built = {}
             for name in algos:
                 for path in paths:
-                    cfg = (
-                        get_algorithm(name).build(None).task(task).debugging(seed=seed)
-                    )
+                    cfg = build_bench_config(name, task, seed)
                     cfg.env_runners(num_env_runners=runners)
                     cfg.array_env = PATHS[path]
                     algo = cfg.build_algo()

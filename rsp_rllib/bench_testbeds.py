@@ -386,7 +386,12 @@ def main(argv: list[str] | None = None) -> int:
         simulator_module(task)
     algos = [a for a in args.algos.split(",") if a]
     for name in algos:
-        get_algorithm(name)
+        from rsp_rllib.bench import RMAPPO_SUFFIX
+
+        base = name.removesuffix(RMAPPO_SUFFIX)
+        get_algorithm(base)  # A clear error for an unknown name, before any work.
+        if name != base and not base.startswith("mappo"):
+            raise ValueError(f"{RMAPPO_SUFFIX} applies to MAPPO variants, not {base!r}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 

@@ -41,3 +41,14 @@ def test_warm_up_fails_loudly_when_nothing_learns(ray_start):
             _warm_up(algo, "qmix", max_iterations=2)
     finally:
         algo.stop()
+
+
+def test_bench_names_with_the_rmappo_suffix():
+    from rsp_rllib.bench import build_bench_config
+
+    plain = build_bench_config("mappo-rsp", "builtin/same_action", 0)
+    recurrent = build_bench_config("mappo-rsp@rmappo", "builtin/same_action", 0)
+    assert not plain.is_recurrent and recurrent.is_recurrent
+    assert recurrent.sharing_mode == "rsp"
+    with pytest.raises(ValueError, match="applies to MAPPO variants"):
+        build_bench_config("qmix@rmappo", "builtin/same_action", 0)
