@@ -189,7 +189,9 @@ def save_checkpoint(algorithm, out_dir: Path) -> None:
         if stale.exists():
             shutil.rmtree(stale)
     try:
-        algorithm.save_to_path(str(tmp))
+        # Absolute: RLlib writes through pyarrow, which takes a relative path for a
+        # URI without a scheme and fails ("URI has empty scheme").
+        algorithm.save_to_path(str(tmp.resolve()))
     except OSError as err:
         shutil.rmtree(tmp, ignore_errors=True)
         raise _disk_error(tmp, err) from err

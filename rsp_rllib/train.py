@@ -342,9 +342,7 @@ def run_training(
         trunk=trunk,
         overrides=overrides,
     )
-    # Absolute: RLlib writes checkpoints through pyarrow, which fails on a
-    # relative path ("URI has empty scheme").
-    out_dir = Path(out).resolve() if out is not None else None
+    out_dir = Path(out) if out is not None else None
     if checkpoint_every is not None and not (
         isinstance(checkpoint_every, int) and checkpoint_every >= 1
     ):
