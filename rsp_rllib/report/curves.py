@@ -45,13 +45,13 @@ def plot_curves(
     import matplotlib.pyplot as plt
     from matplotlib.ticker import EngFormatter
 
-    from rsp_rllib.report.stats import band_label, seed_ci
+    from rsp_rllib.report.stats import band_label, per_iteration_ci
     from rsp_rllib.report.style import (
-        BAND_ALPHA,
         FULL_WIDTH,
         algo_style,
         ideal_values,
         paper_rc,
+        plot_mean_band,
         reference_line,
         save_figure,
     )
@@ -75,20 +75,8 @@ def plot_curves(
                     if g.empty:
                         continue
                     # Seeds aligned on the iteration index (same batch per iteration).
-                    rows = [
-                        (h["env_steps"].mean(), *seed_ci(h[col]))
-                        for _, h in g.groupby("iteration")
-                    ]
-                    st = pd.DataFrame(rows, columns=["steps", "mean", "low", "high"])
-                    style = algo_style(algo)
-                    (line,) = ax.plot(st["steps"], st["mean"], label=algo, **style)
-                    ax.fill_between(
-                        st["steps"],
-                        st["low"],
-                        st["high"],
-                        color=line.get_color(),
-                        alpha=BAND_ALPHA,
-                        lw=0,
+                    plot_mean_band(
+                        ax, per_iteration_ci(g, col), label=algo, **algo_style(algo)
                     )
                 if col.startswith("rsa") and "rsa" in ideal:
                     reference_line(ax, ideal["rsa"], "ideal RSA")

@@ -11,6 +11,7 @@ import math
 from collections.abc import Iterable
 
 import numpy as np
+import pandas as pd
 
 #: Fewer seeds than this give no interval (a bootstrap over 1-2 values says
 #: nothing); figures and tables then show the mean and say why there is no band.
@@ -49,6 +50,20 @@ def seed_ci(
         rng=np.random.default_rng(seed),
     )
     return mean, float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def per_iteration_ci(g: pd.DataFrame, col: str) -> pd.DataFrame:
+    """Per training iteration of ``g`` (one task and run, several seeds aligned on
+    the iteration index): mean env steps and ``seed_ci`` of ``col``, as columns
+    ``steps``, ``mean``, ``low``, ``high`` indexed by iteration."""
+    g = g.dropna(subset=[col])
+    rows = [
+        (it, h["env_steps"].mean(), *seed_ci(h[col]))
+        for it, h in g.groupby("iteration")
+    ]
+    return pd.DataFrame(
+        rows, columns=["iteration", "steps", "mean", "low", "high"]
+    ).set_index("iteration")
 
 
 def iqm(values: Iterable[float]) -> float:

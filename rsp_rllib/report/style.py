@@ -108,6 +108,21 @@ def reference_line(ax: Any, y: float, label: str) -> None:
     )
 
 
+def plot_mean_band(ax: Any, st: Any, **line: Any) -> Any:
+    """The mean line and its CI band from ``per_iteration_ci``'s frame ``st``
+    (``line``: matplotlib line settings, e.g. ``algo_style``'s); returns the line."""
+    (handle,) = ax.plot(st["steps"], st["mean"], **line)
+    ax.fill_between(
+        st["steps"],
+        st["low"],
+        st["high"],
+        color=handle.get_color(),
+        alpha=BAND_ALPHA,
+        lw=0,
+    )
+    return handle
+
+
 def save_figure(fig: Any, png_path: str | Path) -> list[str]:
     """Writes ``fig`` as ``png_path`` (300 dpi) and the same name ``.pdf``.
 

@@ -24,14 +24,14 @@ from pathlib import Path
 
 import pandas as pd
 
-from rsp_rllib.report.stats import band_label, format_ci, seed_ci
+from rsp_rllib.report.stats import band_label, format_ci, per_iteration_ci, seed_ci
 from rsp_rllib.report.style import (
-    BAND_ALPHA,
     BASE_STYLES,
     FULL_WIDTH,
     VARIANT_COLORS,
     ideal_values,
     paper_rc,
+    plot_mean_band,
     reference_line,
     save_figure,
 )
@@ -90,19 +90,6 @@ def _style(df: pd.DataFrame, run: str, runs: list[str]) -> dict:
     }
 
 
-def _seed_stats(g: pd.DataFrame, col: str) -> pd.DataFrame:
-    """Per iteration: env steps, the mean over seeds and its bootstrap 95% CI
-    (``low`` / ``high``, NaN below 3 seeds). Seeds share the iteration grid."""
-    g = g.dropna(subset=[col])
-    rows = []
-    for it, h in g.groupby("iteration"):
-        mean, low, high = seed_ci(h[col])
-        rows.append((it, h["env_steps"].mean(), mean, low, high))
-    return pd.DataFrame(
-        rows, columns=["iteration", "steps", "mean", "low", "high"]
-    ).set_index("iteration")
-
-
 def _reference_lines(ax, task: str, col: str) -> None:
     ideal = ideal_values(task)
     if col == TRAIN_RSA and "rsa" in ideal:
@@ -146,23 +133,15 @@ def plot_sweep_curves(df: pd.DataFrame, out_png: Path, title: str) -> Path:
                     g = sub[sub["run"] == run]
                     if g.empty or g[col].isna().all():
                         continue
-                    st = _seed_stats(g, col)
+                    st = per_iteration_ci(g, col)
                     style = _style(df, run, runs)
-                    (line,) = ax.plot(
-                        st["steps"],
-                        st["mean"],
+                    line = plot_mean_band(
+                        ax,
+                        st,
                         color=style["color"],
                         ls=style["ls"],
                         marker="o" if len(st) <= 3 else None,
                         ms=3,
-                    )
-                    ax.fill_between(
-                        st["steps"],
-                        st["low"],
-                        st["high"],
-                        color=line.get_color(),
-                        alpha=BAND_ALPHA,
-                        lw=0,
                     )
                     handles.setdefault(run, line)
                 _reference_lines(ax, task, col)

@@ -184,7 +184,7 @@ def test_report_figure_values_are_the_seed_mean():
     import matplotlib
 
     matplotlib.use("Agg")
-    from rsp_rllib.report.sweep_report import _seed_stats
+    from rsp_rllib.report.stats import per_iteration_ci as _seed_stats
 
     df = _sweep()
     g = df[(df["run"] == "mappo-rsp") & (df["task"] == "builtin/same_action")]
