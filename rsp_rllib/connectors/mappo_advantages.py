@@ -37,8 +37,8 @@ class MAPPOAdvantages(GeneralAdvantageEstimation):
       only, as rMAPPO does (``R_MAPPO.train``: dead agents' advantages are NaN for
       mean and std).
 
-    Modules must provide ``critic_output`` and ``value_norm_stats`` (this
-    package's actor-critic modules); others get RLlib's computation unchanged.
+    Modules must provide ``critic_output`` and ``denormalize_values`` (this
+    package's actor-critic modules); for others it raises a TypeError.
     """
 
     @override(GeneralAdvantageEstimation)
@@ -59,10 +59,7 @@ class MAPPOAdvantages(GeneralAdvantageEstimation):
                 )
             with torch.no_grad():
                 raw = inner.critic_output(module_batch)
-                values = raw
-                if inner.cfg["value_norm"]:
-                    mean, std = inner.value_norm_stats()
-                    values = raw * std + mean
+                values = inner.denormalize_values(raw)
             device = raw.device
             lens = [len(e) for e in sa_episodes if e.module_id in (None, module_id)]
             raw = unpad_data_if_necessary(lens, convert_to_numpy(raw))

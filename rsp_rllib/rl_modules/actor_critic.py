@@ -310,11 +310,21 @@ class MultiAgentActorCriticModule(TorchRLModule, ValueFunctionAPI):
     ) -> torch.Tensor:
         """Values in reward units ``[B]`` (``[B, T]`` for GRU trunks); with
         ``value_norm`` the critic's output is de-normalized with the running stats."""
-        v = self.critic_output(batch)
-        if self.cfg["value_norm"]:
-            mean, std = self.value_norm_stats()
-            v = v * std + mean
-        return v
+        return self.denormalize_values(self.critic_output(batch))
+
+    def denormalize_values(self, v: torch.Tensor) -> torch.Tensor:
+        """The critic's units -> reward units (identity without ``value_norm``)."""
+        if not self.cfg["value_norm"]:
+            return v
+        mean, std = self.value_norm_stats()
+        return v * std + mean
+
+    def normalize_values(self, v: torch.Tensor) -> torch.Tensor:
+        """Reward units -> the critic's units (identity without ``value_norm``)."""
+        if not self.cfg["value_norm"]:
+            return v
+        mean, std = self.value_norm_stats()
+        return (v - mean) / std
 
     def critic_output(self, batch: dict[str, Any]) -> torch.Tensor:
         """The critic's own output ``[B]`` / ``[B, T]``: normalized values with

@@ -259,10 +259,7 @@ class RSPPPOTorchLearner(PPOTorchLearner):
         )
         entropy = dist.entropy()
         values = module.critic_output(batch)
-        targets = batch[Postprocessing.VALUE_TARGETS]
-        if module.cfg["value_norm"]:
-            vn_mean, vn_std = module.value_norm_stats()
-            targets = (targets - vn_mean) / vn_std
+        targets = module.normalize_values(batch[Postprocessing.VALUE_TARGETS])
         value_loss = rmappo_value_loss(
             values,
             batch[Columns.VF_PREDS],
