@@ -28,6 +28,39 @@ def _rows_per_trial(experiment: Path) -> dict[str, int]:
     }
 
 
+def _kill_then_resume(tmp_path, cmd, env, ray_tmp, *, kill_when, what, at_kill):
+    """Starts the sweep ``cmd``, SIGKILLs it (and its Ray) once ``kill_when()`` holds,
+    calls ``at_kill()`` (assertions on what the kill left), then reruns ``cmd`` with
+    --resume; returns that run (it must exit 0)."""
+    log = (tmp_path / "first.log").open("w")
+    first = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=log)
+    try:
+        wait_until(
+            lambda: first.poll() is not None or kill_when(), timeout=600, what=what
+        )
+        assert first.poll() is None, (tmp_path / "first.log").read_text()[-3000:]
+        kill_tree(first.pid)
+        first.wait(timeout=60)
+        kill_ray(ray_tmp)
+        assert not ray_processes(ray_tmp)
+        at_kill()
+        second = subprocess.run(
+            [*cmd, "--resume"],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=900,
+            check=False,
+        )
+        assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
+        return second
+    finally:
+        log.close()
+        kill_tree(first.pid)
+        kill_ray(ray_tmp)
+
+
 @pytest.mark.slow
 def test_killed_sweep_resumes_every_trial_once(tmp_path):
     storage = tmp_path / "storage"
@@ -58,40 +91,25 @@ def test_killed_sweep_resumes_every_trial_once(tmp_path):
         str(storage),
     ]
     experiment = storage / "killed-mappo"
-    log = (tmp_path / "first.log").open("w")
-    first = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=log)
-    try:
-        # Kill once the first trial has finished: the others are then running
-        # or pending (2 at a time out of 6).
-        wait_until(
-            lambda: ITERS in _rows_per_trial(experiment).values(),
-            timeout=600,
-            what="a finished trial",
-        )
+
+    def at_kill():
         rows_at_kill = _rows_per_trial(experiment)
-        kill_tree(first.pid)
-        first.wait(timeout=60)
-        kill_ray(ray_tmp)
-        assert not ray_processes(ray_tmp)
         assert len(rows_at_kill) < 6 or min(rows_at_kill.values()) < ITERS
         assert not (storage / "rsp_results").exists()  # It did not get to the end.
 
-        second = subprocess.run(
-            [*cmd, "--resume"],
-            cwd=REPO,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=900,
-            check=False,
-        )
-        assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
-        assert "[sweep] resuming killed-mappo" in second.stdout
-        assert "[sweep] killed: 6/6 trials complete" in second.stdout
-    finally:
-        log.close()
-        kill_tree(first.pid)
-        kill_ray(ray_tmp)
+    # Kill once the first trial has finished: the others are then running or
+    # pending (2 at a time out of 6).
+    second = _kill_then_resume(
+        tmp_path,
+        cmd,
+        env,
+        ray_tmp,
+        kill_when=lambda: ITERS in _rows_per_trial(experiment).values(),
+        what="a finished trial",
+        at_kill=at_kill,
+    )
+    assert "[sweep] resuming killed-mappo" in second.stdout
+    assert "[sweep] killed: 6/6 trials complete" in second.stdout
 
     df = read_results(str(storage / "rsp_results"))
     trials = df.groupby("trial_id")
@@ -143,40 +161,23 @@ def test_resume_creates_the_trials_tune_had_not_created_yet(tmp_path):
         str(storage),
     ]
     experiment = storage / "lazy-qmix"
-    log = (tmp_path / "first.log").open("w")
-    first = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=log)
-    try:
-        wait_until(
-            lambda: (
-                first.poll() is not None
-                or any(
-                    (d / "result.json").is_file() and (d / "result.json").stat().st_size
-                    for d in experiment.glob("qmix_*")
-                )
-            ),
-            timeout=600,
-            what="the first trial's first result",
-        )
-        assert first.poll() is None, (tmp_path / "first.log").read_text()[-3000:]
-        kill_tree(first.pid)
-        first.wait(timeout=60)
-        kill_ray(ray_tmp)
+
+    def at_kill():
         # Tune had not created every trial yet (it keeps one pending at most).
         assert len(list(experiment.glob("qmix_*"))) < 3
-        second = subprocess.run(
-            [*cmd, "--resume"],
-            cwd=REPO,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=900,
-            check=False,
-        )
-        assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
-        assert "[sweep] lazy: 3/3 trials complete" in second.stdout
-    finally:
-        log.close()
-        kill_tree(first.pid)
-        kill_ray(ray_tmp)
+
+    second = _kill_then_resume(
+        tmp_path,
+        cmd,
+        env,
+        ray_tmp,
+        kill_when=lambda: any(
+            (d / "result.json").is_file() and (d / "result.json").stat().st_size
+            for d in experiment.glob("qmix_*")
+        ),
+        what="the first trial's first result",
+        at_kill=at_kill,
+    )
+    assert "[sweep] lazy: 3/3 trials complete" in second.stdout
     df = read_results(str(storage / "rsp_results"))
     assert sorted(df.groupby("trial_id").first()["seed"]) == [0, 1, 2]
