@@ -109,3 +109,9 @@ def test_sweep_bad_input_fails_before_ray(capsys, tmp_path):
     assert "unknown algorithm 'nope'" in capsys.readouterr().err
     assert main(["sweep", "ablation", "--smoke", "--resume", "--storage", storage]) == 2
     assert "no sweep 'ablation-smoke' to resume" in capsys.readouterr().err
+    # --collect of a sweep that never ran: the same named error, nothing written.
+    assert (
+        main(["sweep", "ablation", "--smoke", "--collect", "--storage", storage]) == 2
+    )
+    assert "no sweep 'ablation-smoke'" in capsys.readouterr().err
+    assert not (tmp_path / "rsp_results").exists()
