@@ -52,10 +52,10 @@ format: $(STAMP)
 # PYTHONHASHSEED=0: RLlib orders PPO's train batch by iterating a set, so only a
 # fixed hash seed makes a run's numbers repeat across processes (docs/reliability.md).
 demo: $(STAMP)
-	PYTHONHASHSEED=0 OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.demo --out demo_out
+	PYTHONHASHSEED=0 OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.experiments.demo --out demo_out
 
 bench: $(STAMP)
-	PYTHONHASHSEED=0 OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.bench --out $(BENCH_OUT)
+	PYTHONHASHSEED=0 OMP_NUM_THREADS=1 $(BIN)/python -m rsp_rllib.experiments.bench --out $(BENCH_OUT)
 
 # The ablation smoke sweep (minutes) and its report, under SWEEP_STORAGE. A second
 # call resumes it (nothing left to run: it only collects and reports again).

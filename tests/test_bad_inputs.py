@@ -7,9 +7,9 @@ from pettingzoo import ParallelEnv
 
 from rsp_rllib import IndividualPolicyModule, MAPPOConfig, RSPOptions
 from rsp_rllib.checkpoints import IncompatibleCheckpointError, restore_algorithm
-from rsp_rllib.cli import main
 from rsp_rllib.envs import RSPMultiAgentEnv, UnknownTaskError
 from rsp_rllib.envs.faults import make_faulty_env
+from rsp_rllib.experiments.cli import main
 
 
 class NoStateEnv(ParallelEnv):
@@ -348,7 +348,7 @@ def test_cli_bad_numbers(argv, message, capsys):
 
 
 def test_beta_on_a_non_rsp_variant_is_refused():
-    from rsp_rllib.train import run_training
+    from rsp_rllib.experiments.train import run_training
 
     with pytest.raises(ValueError, match="--beta applies to RSP variants only"):
         run_training(
@@ -416,7 +416,7 @@ def test_checkpoint_with_a_compatible_config_restores(mappo_rsp_checkpoint):
 def test_env_without_state_gets_concatenated_observations_not_an_error():
     # Once an error ("needs a global state"); now MAPPO's critic and QMIX's mixer
     # read the agents' concatenated observations (the first output line says so).
-    from rsp_rllib.train import global_state_source
+    from rsp_rllib.experiments.train import global_state_source
 
     masked = "tests.algorithms.qmix.toy_envs:masked_env"
     for config in (

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from rsp_rllib.algorithms.qmix import QMIXConfig
-from rsp_rllib.bench import _learned, _warm_up
+from rsp_rllib.experiments.bench import _learned, _warm_up
 
 
 def _qmix(train_batch_episodes: int):
@@ -44,7 +44,7 @@ def test_warm_up_fails_loudly_when_nothing_learns(ray_start):
 
 
 def test_bench_names_with_the_rmappo_suffix():
-    from rsp_rllib.bench import build_bench_config
+    from rsp_rllib.experiments.bench import build_bench_config
 
     plain = build_bench_config("mappo-rsp", "builtin/same_action", 0)
     recurrent = build_bench_config("mappo-rsp@rmappo", "builtin/same_action", 0)

@@ -7,8 +7,8 @@ import json
 import pandas as pd
 import pytest
 
-from rsp_rllib import bench_testbeds as bt
 from rsp_rllib.envs import football, smax
+from rsp_rllib.experiments import bench_testbeds as bt
 
 
 def test_simulator_module_dispatches_by_family():

@@ -9,8 +9,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from rsp_rllib.cli import main, parse_env_config
 from rsp_rllib.envs import SameActionEnv
+from rsp_rllib.experiments.cli import main
+from rsp_rllib.experiments.options import parse_env_config
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -22,7 +23,7 @@ def tiny_env(env_config):
 
 def run_cli(*args, timeout=300):
     return subprocess.run(
-        [sys.executable, "-m", "rsp_rllib.cli", *args],
+        [sys.executable, "-m", "rsp_rllib.experiments.cli", *args],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -33,7 +34,7 @@ def run_cli(*args, timeout=300):
 
 def test_console_script_is_declared():
     (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "rsp-rllib"]
-    assert ep.value == "rsp_rllib.cli:main"
+    assert ep.value == "rsp_rllib.experiments.cli:main"
 
 
 def test_list_tasks_and_algos(capsys):
@@ -177,7 +178,7 @@ def test_version_and_a_light_import():
     assert proc.returncode == 0 and proc.stdout.startswith("rsp-rllib 0.")
     # `import rsp_rllib` and `--help` load neither torch nor ray.rllib (lazy exports).
     code = (
-        "import sys, rsp_rllib; from rsp_rllib.cli import build_parser; "
+        "import sys, rsp_rllib; from rsp_rllib.experiments.cli import build_parser; "
         "build_parser(); print('torch' in sys.modules, 'ray.rllib' in sys.modules)"
     )
     out = subprocess.run(

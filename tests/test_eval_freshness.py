@@ -11,8 +11,12 @@ import math
 
 import pandas as pd
 
-from rsp_rllib.sweeps.tuner import EVAL_FRESH_KEY, PROGRESS_KEY, TrialResultHook
-from rsp_rllib.train import (
+from rsp_rllib.experiments.sweeps.tuner import (
+    EVAL_FRESH_KEY,
+    PROGRESS_KEY,
+    TrialResultHook,
+)
+from rsp_rllib.experiments.train import (
     EVAL_EPISODES,
     build_config,
     evaluation_episodes,

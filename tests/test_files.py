@@ -3,7 +3,7 @@ import stat
 
 import pandas as pd
 
-from rsp_rllib.files import atomic_write_bytes, atomic_write_parquet
+from rsp_rllib.experiments.files import atomic_write_bytes, atomic_write_parquet
 
 
 def test_atomic_writes_replace_and_respect_the_umask(tmp_path):

@@ -1,5 +1,7 @@
+import ast
 import subprocess
 import sys
+from pathlib import Path
 
 import rsp_rllib
 
@@ -20,5 +22,105 @@ def test_import_has_no_side_effects():
     code = (
         "import torch; n = torch.get_num_threads(); import ray, rsp_rllib; "
         "assert not ray.is_initialized(); assert torch.get_num_threads() == n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# --- The package's import graph (every import statement, also inside functions) --
+
+PACKAGE = Path(rsp_rllib.__file__).resolve().parent
+HARNESS = "rsp_rllib.experiments"
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = ["rsp_rllib", *path.relative_to(PACKAGE).with_suffix("").parts]
+        if parts[-1] == "__init__":
+            parts.pop()
+        out[".".join(parts)] = path
+    return out
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the package modules its import statements name."""
+    modules = _modules()
+
+    def owner(name: str) -> str | None:
+        while name and name not in modules:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph = {}
+    for name, path in modules.items():
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                deps |= {owner(a.name) for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                for a in node.names:
+                    full = f"{node.module}.{a.name}"
+                    deps.add(full if full in modules else owner(node.module))
+        graph[name] = deps - {None, name}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module."""
+    index, low, stack, on_stack, found = {}, {}, [], set(), []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while not comp or comp[-1] != v:
+                comp.append(stack.pop())
+                on_stack.discard(comp[-1])
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_graph_sees_imports_inside_functions():
+    graph = _import_graph()
+    # rsp_rllib.experiments.cli imports the sweep CLI only inside build_parser().
+    assert "rsp_rllib.experiments.sweeps.cli" in graph["rsp_rllib.experiments.cli"]
+    assert "rsp_rllib.constants" in graph["rsp_rllib.envs.wrappers"]
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [
+        ["a", "b", "c"]
+    ]
+
+
+def test_no_import_cycle_in_the_package():
+    assert _cycles(_import_graph()) == []
+
+
+def test_the_library_never_imports_the_harness():
+    offenders = {
+        module: sorted(d for d in deps if d.startswith(HARNESS))
+        for module, deps in _import_graph().items()
+        if not module.startswith(HARNESS)
+    }
+    assert {m: d for m, d in offenders.items() if d} == {}
+
+
+def test_report_modules_load_neither_torch_nor_ray():
+    code = (
+        "import sys; import rsp_rllib.experiments.report.sweep_report, "
+        "rsp_rllib.experiments.report.reproduction, rsp_rllib.experiments.cli; "
+        "heavy = sorted(m for m in ('torch', 'ray', 'jax') if m in sys.modules); "
+        "assert not heavy, heavy"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -2,7 +2,7 @@
 
 import pytest
 
-from rsp_rllib.target_by_task import _task_steps, random_play
+from rsp_rllib.experiments.target_by_task import _task_steps, random_play
 
 
 def test_random_play_target_follows_observation_similarity():

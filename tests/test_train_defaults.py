@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from rsp_rllib.algorithms import torch_threads
-from rsp_rllib.train import build_config, default_num_env_runners
+from rsp_rllib.experiments.train import build_config, default_num_env_runners
 
 REPO = Path(__file__).resolve().parents[1]
 TASK = "builtin/same_action"
@@ -46,7 +46,8 @@ def test_qmix_without_sample_ahead_defaults_to_no_runner(monkeypatch):
 def test_cli_qmix_trains_with_one_runner_by_default(tmp_path):
     proc = subprocess.run(
         [
-            sys.executable, "-m", "rsp_rllib.cli", "train", "--algo", "qmix",
+            sys.executable, "-m", "rsp_rllib.experiments.cli", "train",
+            "--algo", "qmix",
             "--env", TASK, "--env-config", "episode_len=5", "--steps", "400",
             "--eval-every", "0", "--out", str(tmp_path),
         ],

@@ -6,9 +6,9 @@ import pandas as pd
 import pytest
 
 from rsp_rllib.checkpoints import IncompatibleCheckpointError
-from rsp_rllib.cli import main
-from rsp_rllib.run_folder import RunFolderError, resume_checkpoint
-from rsp_rllib.train import CHECKPOINT_DIR, run_training
+from rsp_rllib.experiments.cli import main
+from rsp_rllib.experiments.run_folder import RunFolderError, resume_checkpoint
+from rsp_rllib.experiments.train import CHECKPOINT_DIR, run_training
 
 TASK = "builtin/same_action"
 

@@ -29,7 +29,7 @@ def test_tuned_example_config_validates(path):
     mod.config.validate()
     if hasattr(mod.config, "is_recurrent"):
         # rMAPPO on SMAX / GRF, feed-forward MAPPO elsewhere, as the CLI runs them.
-        from rsp_rllib.train import default_mappo_trunk
+        from rsp_rllib.experiments.train import default_mappo_trunk
 
         gru = default_mappo_trunk(mod.config.task_name) == "gru"
         assert mod.config.is_recurrent == gru, path.stem

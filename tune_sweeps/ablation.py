@@ -15,7 +15,7 @@ Same options as ``rsp-rllib sweep ablation`` (``--help``).
 
 import sys
 
-from rsp_rllib.sweeps.cli import main
+from rsp_rllib.experiments.sweeps.cli import main
 
 if __name__ == "__main__":
     sys.exit(main("ablation"))

@@ -14,7 +14,7 @@ Same options as ``rsp-rllib sweep beta_sweep`` (``--help``).
 
 import sys
 
-from rsp_rllib.sweeps.cli import main
+from rsp_rllib.experiments.sweeps.cli import main
 
 if __name__ == "__main__":
     sys.exit(main("beta_sweep"))

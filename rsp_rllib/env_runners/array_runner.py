@@ -5,7 +5,7 @@ connector pipelines and appends to every agent's episode at every env step (abou
 0.7 ms of Python per SMAX step here, more than the JAX simulator itself). This
 runner steps an :class:`~rsp_rllib.envs.vector.ArrayVectorEnv` (N envs as numpy
 arrays: SMAX in one JAX call, any other task through
-:class:`~rsp_rllib.envs.vector.SequentialArrayEnv`), runs one batched module forward
+:class:`~rsp_rllib.envs.sequential.SequentialArrayEnv`), runs one batched module forward
 pass over all ``N * n`` agent rows per step, samples actions from the module's own
 action-distribution class exactly as RLlib's ``GetActions`` connector does, writes
 each env's data into preallocated arrays, and builds the ``MultiAgentEpisode``
@@ -70,12 +70,12 @@ from ray.rllib.utils.metrics import (
 
 from rsp_rllib import constants as C
 from rsp_rllib.env_runners.batched_metrics import BatchedMetricsEnvRunner
+from rsp_rllib.envs.array_envs import make_array_env
 from rsp_rllib.envs.vector import (
     ArrayObs,
     ArrayStep,
     ArrayVectorEnv,
     alive_won_infos,
-    make_array_env,
 )
 from rsp_rllib.nn.action_selection import random_available
 

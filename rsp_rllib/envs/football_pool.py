@@ -5,7 +5,7 @@ gfootball's engine is single-threaded C++ (a few hundred steps/s per core), so
 ``i`` lives in worker ``i % W``), sends each worker its envs' actions, lets them
 step at the same time and gathers the arrays (one pickled message per worker and
 step: at GRF's speed the copies cost far less than a step). Every worker holds a
-:class:`~rsp_rllib.envs.vector.SequentialArrayEnv` of its envs, so observations,
+:class:`~rsp_rllib.envs.sequential.SequentialArrayEnv` of its envs, so observations,
 state, rewards, flags, infos and seeding are those of
 :class:`~rsp_rllib.envs.RSPMultiAgentEnv` over the grf task (env ``i`` seeded with
 ``seed + i``, tested against the in-process env).
@@ -29,13 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from rsp_rllib.envs.vector import (
-    ArrayObs,
-    ArrayStep,
-    ArrayVectorEnv,
-    SequentialArrayEnv,
-    _check_num_envs,
-)
+from rsp_rllib.envs.sequential import SequentialArrayEnv
+from rsp_rllib.envs.vector import ArrayObs, ArrayStep, ArrayVectorEnv, check_num_envs
 
 __all__ = ["FootballPoolEnv", "FootballWorkerError", "check_workers"]
 
@@ -129,7 +124,7 @@ class FootballPoolEnv(ArrayVectorEnv):
         timeout_s: float = DEFAULT_TIMEOUT_S,
     ) -> None:
         super().__init__()
-        _check_num_envs(num_envs)
+        check_num_envs(num_envs)
         self.num_envs = int(num_envs)
         self.workers = check_workers(workers, self.num_envs)
         self.timeout_s = float(timeout_s)

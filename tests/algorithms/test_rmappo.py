@@ -316,7 +316,7 @@ def test_recurrent_sets_rmappo_and_back():
 
 
 def test_the_cli_runs_rmappo_on_smax_and_grf_and_mappo_elsewhere():
-    from rsp_rllib.train import build_config
+    from rsp_rllib.experiments.train import build_config
 
     for env, recurrent in (
         ("builtin/same_action", False),

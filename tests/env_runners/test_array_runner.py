@@ -10,7 +10,7 @@ from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.mappo import MAPPOConfig
 from rsp_rllib.env_runners import ArrayEnvRunner, BatchedMetricsEnvRunner
-from rsp_rllib.envs.vector import SequentialArrayEnv
+from rsp_rllib.envs.sequential import SequentialArrayEnv
 
 TASK = "builtin/distinct_roles"
 
@@ -242,7 +242,7 @@ def test_bad_dict_api_and_seed_inputs_are_named():
 
 
 def test_bench_refuses_an_unknown_sampling_path():
-    from rsp_rllib.bench import throughput
+    from rsp_rllib.experiments.bench import throughput
 
     with pytest.raises(ValueError, match=r"unknown path 'fast'; expected one of"):
         throughput([TASK], ["mappo"], (0,), 1, 0, paths=("fast",))

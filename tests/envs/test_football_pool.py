@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 from rsp_rllib import constants as C
+from rsp_rllib.envs.array_envs import default_workers
 from rsp_rllib.envs.football_pool import FootballWorkerError, check_workers
-from rsp_rllib.envs.vector import SequentialArrayEnv, default_workers
+from rsp_rllib.envs.sequential import SequentialArrayEnv
 
 TASK = "grf/academy_pass_and_shoot_with_keeper"
 CONFIG = {"env": TASK, "env_config": {"time_limit": 40}, "with_state": True}

@@ -42,7 +42,8 @@ def _kill_tree(proc: psutil.Process) -> None:
 def test_sigkill_mid_run_keeps_finished_iterations(tmp_path):
     out = tmp_path / "run"
     cmd = [
-        sys.executable, "-m", "rsp_rllib.cli", "train", "--algo", "mappo-rsp",
+        sys.executable, "-m", "rsp_rllib.experiments.cli", "train",
+            "--algo", "mappo-rsp",
         "--env", "builtin/same_action", "--steps", "1000000", "--seed", "9",
         "--eval-every", "0", "--quiet", "--out", str(out),
     ]  # fmt: skip

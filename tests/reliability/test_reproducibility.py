@@ -60,7 +60,7 @@ def test_same_seed_same_results(ray_start, name):
 def _cli_train(algo: str, seed: int, out: Path) -> pd.DataFrame:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONHASHSEED": "0"}
     cmd = [
-        sys.executable, "-m", "rsp_rllib.cli", "train", "--algo", algo,
+        sys.executable, "-m", "rsp_rllib.experiments.cli", "train", "--algo", algo,
         "--env", "builtin/distinct_roles", "--steps", "4000", "--seed", str(seed),
         "--eval-every", "0", "--quiet", "--out", str(out),
     ]  # fmt: skip

@@ -15,8 +15,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from rsp_rllib import run_folder
-from rsp_rllib.run_folder import RunFolderError
+from rsp_rllib.experiments import run_folder
+from rsp_rllib.experiments.run_folder import RunFolderError
 from tests.test_cli import REPO, run_cli
 
 TASK = "builtin/same_action"
@@ -91,7 +91,7 @@ def test_two_runs_into_one_folder(tmp_path):
         [
             sys.executable,
             "-m",
-            "rsp_rllib.cli",
+            "rsp_rllib.experiments.cli",
             *train_args(out, steps=6000, checkpoint_every=None),
         ],
         cwd=REPO,
@@ -191,7 +191,7 @@ def test_full_disk_keeps_the_last_good_files_and_resumes(tmp_path, small_disk):
 
 
 def test_a_second_sweep_into_one_storage_and_name_is_refused(tmp_path, capsys):
-    from rsp_rllib.cli import main
+    from rsp_rllib.experiments.cli import main
 
     storage = tmp_path / "storage"
     with run_folder.run_lock(storage, ".ablation-smoke.sweep.lock"):
@@ -202,7 +202,7 @@ def test_a_second_sweep_into_one_storage_and_name_is_refused(tmp_path, capsys):
 
 
 def test_resume_and_overwrite_together_are_refused_before_ray(tmp_path, capsys):
-    from rsp_rllib.cli import main
+    from rsp_rllib.experiments.cli import main
 
     code = main([*train_args(tmp_path / "run"), "--resume", "--overwrite"])
     assert code == 2

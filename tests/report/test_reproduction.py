@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rsp_rllib.report.reproduction import (
+from rsp_rllib.experiments.report.reproduction import (
     CLAIMS,
     RUN_COLUMNS,
     check_one_setting,
@@ -15,7 +15,7 @@ from rsp_rllib.report.reproduction import (
     runs_table,
     write_reproduction,
 )
-from rsp_rllib.sweeps.results import SCHEMA, write_results
+from rsp_rllib.experiments.sweeps.results import SCHEMA, write_results
 
 COLUMNS = [f.name for f in SCHEMA if f.name != "sweep"]
 
@@ -113,7 +113,9 @@ def test_written_files_and_mixed_betas(tmp_path):
     csv = pd.read_csv(tmp_path / "out/runs.csv")
     assert len(csv) == 24 and np.isfinite(csv["eval_win_rate"]).all()
     md = (tmp_path / "out/claims.md").read_text()
-    assert "| holds" in md and "python -m rsp_rllib.report.reproduction" in md
+    assert (
+        "| holds" in md and "python -m rsp_rllib.experiments.report.reproduction" in md
+    )
     mixed = runs_table(df.assign(sweep="s"))
     first = mixed.index[mixed["algo"] == "mappo-rsp"][0]
     mixed.loc[first, "beta"] = 1.0  # One seed with another beta.

@@ -6,13 +6,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rsp_rllib.report.sweep_report import (
+from rsp_rllib.experiments.report.sweep_report import (
     final_table,
     judged_metric,
     main_report,
     write_report,
 )
-from rsp_rllib.sweeps.results import COLUMNS, write_results
+from rsp_rllib.experiments.sweeps.results import COLUMNS, write_results
 
 #: The committed smoke-sweep dataset.
 REPO_RESULTS = (
@@ -118,7 +118,7 @@ def test_incomplete_trials_do_not_count():
 
 
 def test_seed_ci_rules():
-    from rsp_rllib.report.stats import MIN_SEEDS_FOR_CI, iqm, seed_ci
+    from rsp_rllib.experiments.report.stats import MIN_SEEDS_FOR_CI, iqm, seed_ci
 
     assert MIN_SEEDS_FOR_CI == 3
     mean, lo, hi = seed_ci([1.0, 2.0])
@@ -184,7 +184,7 @@ def test_report_figure_values_are_the_seed_mean():
     import matplotlib
 
     matplotlib.use("Agg")
-    from rsp_rllib.report.stats import per_iteration_ci as _seed_stats
+    from rsp_rllib.experiments.report.stats import per_iteration_ci as _seed_stats
 
     df = _sweep()
     g = df[(df["run"] == "mappo-rsp") & (df["task"] == "builtin/same_action")]
@@ -197,8 +197,8 @@ def test_report_figure_values_are_the_seed_mean():
 def test_report_names_a_damaged_or_foreign_file_and_goes_on(tmp_path, capsys):
     import shutil
 
-    from rsp_rllib.report.sweep_report import main_report
-    from rsp_rllib.sweeps.results import read_results
+    from rsp_rllib.experiments.report.sweep_report import main_report
+    from rsp_rllib.experiments.sweeps.results import read_results
 
     storage = tmp_path / "storage"
     shutil.copytree(REPO_RESULTS, storage / "rsp_results")
@@ -222,8 +222,12 @@ def test_report_names_a_damaged_or_foreign_file_and_goes_on(tmp_path, capsys):
 
 
 def test_one_look_for_every_figure(tmp_path):
-    from rsp_rllib.report import plot_curves
-    from rsp_rllib.report.style import VARIANT_COLORS, algo_style, ideal_values
+    from rsp_rllib.experiments.report import plot_curves
+    from rsp_rllib.experiments.report.style import (
+        VARIANT_COLORS,
+        algo_style,
+        ideal_values,
+    )
 
     # RSP has one colour on both bases; the base sets the line style.
     assert algo_style("mappo-rsp")["color"] == VARIANT_COLORS["rsp"]
@@ -255,7 +259,7 @@ def test_report_of_a_single_run_folder(tmp_path, capsys):
     """`rsp-rllib report OUT` on a train run's --out folder: its curves and table."""
     import json
 
-    from rsp_rllib.report.sweep_report import main_report
+    from rsp_rllib.experiments.report.sweep_report import main_report
 
     run = tmp_path / "run"
     run.mkdir()

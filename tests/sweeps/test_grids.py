@@ -3,7 +3,7 @@
 import pytest
 
 from rsp_rllib.algorithms.registry import get_algorithm
-from rsp_rllib.sweeps import SWEEPS, SweepPlan, plan_sweep
+from rsp_rllib.experiments.sweeps import SWEEPS, SweepPlan, plan_sweep
 
 
 @pytest.mark.parametrize("smoke", [True, False])

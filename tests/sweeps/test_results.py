@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 from ray.tune import Result
 
-from rsp_rllib.sweeps.results import (
+from rsp_rllib.experiments.sweeps.results import (
     COLUMNS,
     SCHEMA,
     _regroup,
@@ -15,7 +15,7 @@ from rsp_rllib.sweeps.results import (
     trial_rows,
     write_results,
 )
-from rsp_rllib.train import flatten_result
+from rsp_rllib.experiments.train import flatten_result
 
 
 def test_tune_row_reads_like_the_train_result():
@@ -140,7 +140,7 @@ def test_trial_rows_drop_repeated_evaluations(tmp_path):
     """RLlib repeats the last evaluation in later rows; the hook marks those
     (EVAL_FRESH_KEY False) and the dataset leaves their eval_* empty. Rows of a
     sweep from before the mark (NaN) keep what they report."""
-    from rsp_rllib.sweeps.tuner import EVAL_FRESH_KEY, SWEEP_KEY
+    from rsp_rllib.experiments.sweeps.tuner import EVAL_FRESH_KEY, SWEEP_KEY
 
     rows = pd.DataFrame(
         {

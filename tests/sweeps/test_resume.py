@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from rsp_rllib.sweeps.results import read_results
+from rsp_rllib.experiments.sweeps.results import read_results
 from tests.sweeps.ray_procs import (
     kill_ray,
     kill_tree,
@@ -69,7 +69,7 @@ def test_killed_sweep_resumes_every_trial_once(tmp_path):
     cmd = [
         sys.executable,
         "-m",
-        "rsp_rllib.cli",
+        "rsp_rllib.experiments.cli",
         "sweep",
         "ablation",
         "--smoke",
@@ -138,7 +138,7 @@ def test_resume_creates_the_trials_tune_had_not_created_yet(tmp_path):
     cmd = [
         sys.executable,
         "-m",
-        "rsp_rllib.cli",
+        "rsp_rllib.experiments.cli",
         "sweep",
         "paper_grid",
         "--name",

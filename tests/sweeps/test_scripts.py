@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rsp_rllib.sweeps import SWEEPS
+from rsp_rllib.experiments.sweeps import SWEEPS
 
 SCRIPTS = Path(__file__).resolve().parents[2] / "tune_sweeps"
 

@@ -3,8 +3,14 @@
 import pandas as pd
 import pytest
 
-from rsp_rllib.sweeps.results import COLUMNS, read_results, write_results
-from rsp_rllib.sweeps.storage import absolute, is_uri, join, read_text, write_text
+from rsp_rllib.experiments.sweeps.results import COLUMNS, read_results, write_results
+from rsp_rllib.experiments.sweeps.storage import (
+    absolute,
+    is_uri,
+    join,
+    read_text,
+    write_text,
+)
 
 
 def test_paths_and_uris(tmp_path, monkeypatch):

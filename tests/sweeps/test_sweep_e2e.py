@@ -6,8 +6,8 @@ import pandas as pd
 from ray.tune.utils.log import set_verbosity
 
 from rsp_rllib.algorithms.rsp_options import RSPOptions
-from rsp_rllib.cli import main
-from rsp_rllib.sweeps.results import read_results
+from rsp_rllib.experiments.cli import main
+from rsp_rllib.experiments.sweeps.results import read_results
 
 
 def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):

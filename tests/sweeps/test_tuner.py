@@ -8,8 +8,8 @@ from ray.tune.search.variant_generator import generate_variants
 
 from rsp_rllib.algorithms.mappo import MAPPO
 from rsp_rllib.algorithms.qmix import QMIX
-from rsp_rllib.sweeps import plan_sweep
-from rsp_rllib.sweeps.tuner import (
+from rsp_rllib.experiments.sweeps import plan_sweep
+from rsp_rllib.experiments.sweeps.tuner import (
     SWEEP_KEY,
     TrialResultHook,
     experiments,

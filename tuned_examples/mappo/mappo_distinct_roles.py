@@ -11,7 +11,7 @@ Results: results/bench/learning.md (learning over seeds),
 """
 
 from rsp_rllib import MAPPOConfig
-from rsp_rllib.tuned import run_tuned_example
+from rsp_rllib.experiments.tuned import run_tuned_example
 
 config = (
     MAPPOConfig().task("builtin/distinct_roles").sharing("shared", agent_id_onehot=True)

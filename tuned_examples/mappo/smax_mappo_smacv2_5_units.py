@@ -17,7 +17,7 @@ Results: results/testbeds/smax.md (tables and curves),
 """
 
 from rsp_rllib import MAPPOConfig
-from rsp_rllib.tuned import run_tuned_example
+from rsp_rllib.experiments.tuned import run_tuned_example
 
 TASK = "smax/smacv2_5_units"
 

@@ -16,7 +16,7 @@ Results: results/testbeds/grf_summary.md (tables and curves),
 """
 
 from rsp_rllib.algorithms.qmix import QMIXConfig
-from rsp_rllib.tuned import run_tuned_example
+from rsp_rllib.experiments.tuned import run_tuned_example
 
 TASK = "grf/academy_3_vs_1_with_keeper"
 # Scoring + checkpoint reward, as the MAPPO paper's GRF runs (win = scored either way).

@@ -28,8 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from rsp_rllib.envs import get_task
-    from rsp_rllib.report import load_runs, plot_curves
-    from rsp_rllib.train import run_training
+    from rsp_rllib.experiments.report import load_runs, plot_curves
+    from rsp_rllib.experiments.train import run_training
 
     torch.set_num_threads(1)
     out = Path(args.out)

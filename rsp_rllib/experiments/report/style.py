@@ -4,8 +4,8 @@
   MAPPO-RSP and QMIX-RSP share RSP's colour and a variant looks the same in every
   figure (``algo_style``).
 * One band: the mean over seeds with its bootstrap 95% confidence interval
-  (``rsp_rllib.report.stats.seed_ci``); with fewer than 3 seeds no band, and the
-  figure's title says so.
+  (``rsp_rllib.experiments.report.stats.seed_ci``); with fewer than 3 seeds no
+  band, and the figure's title says so.
 * Paper widths (one column 3.5 in, two columns 7.2 in), 8-9 pt text.
 * Every figure is written as PNG (300 dpi) and PDF (vector), atomically.
 * Reference lines for ideal values (a task's ideal return and RSA).
@@ -17,7 +17,7 @@ import io
 from pathlib import Path
 from typing import Any
 
-from rsp_rllib.sweeps.storage import write_bytes
+from rsp_rllib.experiments.sweeps.storage import write_bytes
 
 #: Colour per variant (registry ``AlgoVariant.variant``).
 VARIANT_COLORS = {

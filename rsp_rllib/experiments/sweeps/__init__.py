@@ -9,6 +9,12 @@
 Nothing here imports Ray Tune on import of the package.
 """
 
-from rsp_rllib.sweeps.grids import SWEEPS, Run, SweepPlan, get_sweep, plan_sweep
+from rsp_rllib.experiments.sweeps.grids import (
+    SWEEPS,
+    Run,
+    SweepPlan,
+    get_sweep,
+    plan_sweep,
+)
 
 __all__ = ["SWEEPS", "Run", "SweepPlan", "get_sweep", "plan_sweep"]

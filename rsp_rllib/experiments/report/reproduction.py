@@ -1,6 +1,7 @@
 """The paper's three claims against a sweep dataset: ``runs.csv``, curves, verdicts.
 
-``python -m rsp_rllib.report.reproduction RESULTS --out results/reproduction``
+``python -m rsp_rllib.experiments.report.reproduction RESULTS --out
+results/reproduction``
 reads a results dataset (``rsp-rllib sweep ... --results RESULTS``) and writes
 
 * ``runs.csv``: one row per finished run (``RUN_COLUMNS``);
@@ -24,8 +25,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rsp_rllib.report.stats import MIN_SEEDS_FOR_CI, format_ci, seed_ci
-from rsp_rllib.sweeps.storage import write_bytes
+from rsp_rllib.experiments.report.stats import MIN_SEEDS_FOR_CI, format_ci, seed_ci
+from rsp_rllib.experiments.sweeps.storage import write_bytes
 
 #: Columns of ``runs.csv`` (one row per finished run).
 RUN_COLUMNS = [
@@ -253,8 +254,8 @@ def write_reproduction(
     results: str, out_dir: str | Path, *, smax_tasks=None, grf_tasks=None
 ) -> list[Path]:
     """Writes runs.csv, the curves and claims.md for the dataset at ``results``."""
-    from rsp_rllib.report.sweep_report import plot_sweep_curves
-    from rsp_rllib.sweeps.results import read_results
+    from rsp_rllib.experiments.report.sweep_report import plot_sweep_curves
+    from rsp_rllib.experiments.sweeps.results import read_results
 
     df = read_results(results)
     out = Path(out_dir)
@@ -276,7 +277,8 @@ def write_reproduction(
     md = [
         "# The paper's claims against the data",
         "",
-        f"Written by `python -m rsp_rllib.report.reproduction {results} --out "
+        "Written by `python -m rsp_rllib.experiments.report.reproduction "
+        f"{results} --out "
         f"{out_dir}` from {len(runs)} finished runs. Verdicts: the RSP variant's "
         "bootstrap 95% CI over seeds against the base's (apart = higher / lower, "
         "overlapping = same); fewer than 3 seeds or missing runs = cannot tell.",
@@ -295,7 +297,7 @@ def write_reproduction(
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m rsp_rllib.report.reproduction",
+        prog="python -m rsp_rllib.experiments.report.reproduction",
         description=__doc__.split("\n")[0],
     )
     p.add_argument("results", help="results dataset (rsp-rllib sweep --results)")

@@ -14,8 +14,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rsp_rllib.sweeps.grids import NAME_RE, SWEEPS, SweepPlan, plan_sweep
-from rsp_rllib.sweeps.storage import absolute, join
+from rsp_rllib.experiments.options import (
+    nonneg_float,
+    nonneg_int,
+    parse_env_config,
+    positive_int,
+)
+from rsp_rllib.experiments.sweeps.grids import NAME_RE, SWEEPS, SweepPlan, plan_sweep
+from rsp_rllib.experiments.sweeps.storage import absolute, join
 
 #: Tune's conventional storage folder.
 DEFAULT_STORAGE = "~/ray_results"
@@ -36,27 +42,6 @@ _GRID_FIELDS = (
     "num_envs_per_env_runner",
     "gpus_per_learner",
 )
-
-
-def _pos_int(s: str) -> int:
-    v = int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {s}")
-    return v
-
-
-def _nonneg_int(s: str) -> int:
-    v = int(s)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {s}")
-    return v
-
-
-def _nonneg_float(s: str) -> float:
-    v = float(s)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {s}")
-    return v
 
 
 def _name(s: str) -> str:
@@ -82,25 +67,27 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--algos", nargs="+", default=None, help="algorithm names")
     p.add_argument("--tasks", nargs="+", default=None, help="task names")
-    p.add_argument("--seeds", type=_pos_int, default=None, help="number of seeds")
+    p.add_argument("--seeds", type=positive_int, default=None, help="number of seeds")
     p.add_argument(
         "--betas",
         nargs="+",
-        type=_nonneg_float,
+        type=nonneg_float("--betas"),
         default=None,
         help="preference-loss weights for the RSP variants",
     )
-    p.add_argument("--budget", type=_pos_int, default=None, help="env steps per trial")
+    p.add_argument(
+        "--budget", type=positive_int, default=None, help="env steps per trial"
+    )
     p.add_argument(
         "--eval-every",
-        type=_pos_int,
+        type=positive_int,
         default=None,
         metavar="STEPS",
         help="greedy evaluation (32 episodes) every STEPS env steps and at the end",
     )
     p.add_argument(
         "--checkpoint-every",
-        type=_pos_int,
+        type=positive_int,
         default=None,
         metavar="ITERS",
         help="checkpoint every ITERS iterations (and at the end)",
@@ -114,14 +101,14 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--num-env-runners",
-        type=_nonneg_int,
+        type=nonneg_int,
         default=0,
         help="remote env runners per trial (each one more CPU)",
     )
-    p.add_argument("--num-envs-per-env-runner", type=_pos_int, default=None)
+    p.add_argument("--num-envs-per-env-runner", type=positive_int, default=None)
     p.add_argument(
         "--gpus-per-learner",
-        type=_nonneg_float,
+        type=nonneg_float("--gpus-per-learner"),
         default=0.0,
         help="GPUs of each trial's learner (fractions pack several trials per GPU)",
     )
@@ -152,16 +139,16 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--max-concurrent",
-        type=_pos_int,
+        type=positive_int,
         default=None,
         help="most trials at once (default: as the cluster's resources allow)",
     )
     p.add_argument(
-        "--max-failures", type=_nonneg_int, default=0, help="retries of a failed trial"
+        "--max-failures", type=nonneg_int, default=0, help="retries of a failed trial"
     )
     p.add_argument(
         "--num-cpus",
-        type=_pos_int,
+        type=positive_int,
         default=None,
         help="CPUs of the local Ray started when no cluster is given (default all)",
     )
@@ -181,8 +168,6 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _plan(sweep: str, args: argparse.Namespace) -> SweepPlan:
-    from rsp_rllib.cli import parse_env_config
-
     return plan_sweep(
         sweep,
         smoke=args.smoke,
@@ -230,7 +215,7 @@ def _init_ray(args: argparse.Namespace) -> bool:
 
 def run_from_args(sweep: str, args: argparse.Namespace) -> int:
     """Plans, runs (or resumes) and collects a sweep; returns the exit status."""
-    from rsp_rllib.sweeps.tuner import load_plan, run_sweep
+    from rsp_rllib.experiments.sweeps.tuner import load_plan, run_sweep
 
     storage = absolute(args.storage)
     results = absolute(args.results) if args.results else join(storage, RESULTS_DIRNAME)
@@ -252,7 +237,7 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
     import ray
     import torch
 
-    from rsp_rllib.sweeps.results import collect, write_results
+    from rsp_rllib.experiments.sweeps.results import collect, write_results
 
     torch.set_num_threads(1)
     written: dict[str, Any] = {}
@@ -265,8 +250,8 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
     if args.collect:
         return _collect_only(plan, storage, results)
 
-    from rsp_rllib.run_folder import RunFolderError, run_lock
-    from rsp_rllib.sweeps.storage import is_uri
+    from rsp_rllib.experiments.run_folder import RunFolderError, run_lock
+    from rsp_rllib.experiments.sweeps.storage import is_uri
 
     # One sweep per local storage and name at a time (a URI has no local lock).
     lock = (
@@ -318,8 +303,8 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
 
 def _collect_only(plan: SweepPlan, storage: str, results: str) -> int:
     """``--collect``: the dataset from Tune's storage, nothing run."""
-    from rsp_rllib.sweeps.results import collect, write_results
-    from rsp_rllib.sweeps.tuner import collect_grids
+    from rsp_rllib.experiments.sweeps.results import collect, write_results
+    from rsp_rllib.experiments.sweeps.tuner import collect_grids
 
     grids = collect_grids(plan, storage)
     if not grids:

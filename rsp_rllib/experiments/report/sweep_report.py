@@ -1,6 +1,6 @@
 """``rsp-rllib report RESULTS``: figures and tables from a sweep results dataset.
 
-For every sweep in the dataset (see ``rsp_rllib.sweeps.results``):
+For every sweep in the dataset (see ``rsp_rllib.experiments.sweeps.results``):
 
 - ``<sweep>_curves.png``: per task (one row), RSA during training and the greedy
   test win rate (or test return, for tasks without a win) over env steps; one line
@@ -10,8 +10,8 @@ For every sweep in the dataset (see ``rsp_rllib.sweeps.results``):
 - ``<sweep>_final.md``: the final test metric per run and task, mean [95% CI]
   over seeds (n), the best mean per task in bold;
 
-every figure also as PDF, in ``rsp_rllib.report.style``'s look (the same colour
-per variant everywhere, paper widths, ideal values as reference lines)
+every figure also as PDF, in ``rsp_rllib.experiments.report.style``'s look (the
+same colour per variant everywhere, paper widths, ideal values as reference lines)
 
 and ``report.md`` with every table and figure.
 """
@@ -24,8 +24,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from rsp_rllib.report.stats import band_label, format_ci, per_iteration_ci, seed_ci
-from rsp_rllib.report.style import (
+from rsp_rllib.experiments.report.stats import (
+    band_label,
+    format_ci,
+    per_iteration_ci,
+    seed_ci,
+)
+from rsp_rllib.experiments.report.style import (
     BASE_STYLES,
     FULL_WIDTH,
     VARIANT_COLORS,
@@ -35,7 +40,7 @@ from rsp_rllib.report.style import (
     reference_line,
     save_figure,
 )
-from rsp_rllib.sweeps.storage import write_bytes
+from rsp_rllib.experiments.sweeps.storage import write_bytes
 
 #: Where a test metric's column lives and how it is called.
 TEST_WIN, TEST_RETURN, TRAIN_RSA = (
@@ -107,7 +112,7 @@ def plot_sweep_curves(df: pd.DataFrame, out_png: Path, title: str) -> Path:
     seeds; the title says which). Written as PNG and PDF.
 
     Args:
-        df: One sweep's rows (``rsp_rllib.sweeps.results.SCHEMA``).
+        df: One sweep's rows (``rsp_rllib.experiments.sweeps.results.SCHEMA``).
         out_png: Where to write the figure (the PDF goes beside it).
         title: Figure title.
     """
@@ -173,7 +178,7 @@ def final_rows(df: pd.DataFrame) -> pd.DataFrame:
 
 def final_table(df: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, str]]:
     """Final test metric per run (rows) and task (columns): ``mean [95% CI] (n=k)``
-    (``rsp_rllib.report.stats.format_ci``; no interval below 3 seeds).
+    (``rsp_rllib.experiments.report.stats.format_ci``; no interval below 3 seeds).
 
     The best mean per task is in bold (ties: all of them). Only trials that
     reached their budget count.
@@ -323,7 +328,7 @@ def write_run_report(run_dir: str | Path, out_dir: str | Path) -> list[Path]:
     logged, over env steps) and ``report.md`` (its summary.json as a table)."""
     import json
 
-    from rsp_rllib.report.curves import load_runs, plot_curves
+    from rsp_rllib.experiments.report.curves import load_runs, plot_curves
 
     run_dir, out = Path(run_dir), Path(out_dir)
     df = load_runs([run_dir])
@@ -349,8 +354,8 @@ def write_run_report(run_dir: str | Path, out_dir: str | Path) -> list[Path]:
 
 def main_report(results: str, out: str | None = None) -> int:
     """``rsp-rllib report``: returns the exit status."""
-    from rsp_rllib.sweeps.results import read_results
-    from rsp_rllib.sweeps.storage import is_uri
+    from rsp_rllib.experiments.sweeps.results import read_results
+    from rsp_rllib.experiments.sweeps.storage import is_uri
 
     if out is None and is_uri(results):
         print(

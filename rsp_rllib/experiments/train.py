@@ -19,9 +19,9 @@ from ray.rllib.utils.metrics import (
 )
 
 from rsp_rllib import constants as C
-from rsp_rllib import run_folder
 from rsp_rllib.algorithms.registry import get_algorithm
-from rsp_rllib.files import atomic_write_bytes, atomic_write_parquet
+from rsp_rllib.experiments import run_folder
+from rsp_rllib.experiments.files import atomic_write_bytes, atomic_write_parquet
 
 
 def _num(x: Any) -> float | None:
@@ -320,7 +320,7 @@ def run_training(
     the run's start. QMIX checkpoints hold the replay buffer (tens of MB).
 
     The folder ``out`` is owned by one run at a time and is never silently reused
-    (``rsp_rllib.run_folder``): a folder holding results needs ``resume`` or
+    (``rsp_rllib.experiments.run_folder``): a folder holding results needs ``resume`` or
     ``overwrite``; checkpoints are verified before they replace the last good one
     (kept as ``checkpoint.prev``), and a resume falls back to it when the newest
     is damaged. Busy folders, damaged checkpoints and failed writes (a full disk)

@@ -29,8 +29,9 @@ def plot_curves(
     """One row of panels per task, one panel per metric, one line per algorithm.
 
     Lines are the mean over seeds, the band its bootstrap 95% CI (none below 3
-    seeds; the title says which), in ``rsp_rllib.report.style``'s look (colour per
-    variant, paper width, ideal values as reference lines); PNG and PDF.
+    seeds; the title says which), in ``rsp_rllib.experiments.report.style``'s
+    look (colour per variant, paper width, ideal values as reference lines); PNG
+    and PDF.
 
     Args:
         df: Progress rows with columns ``env``, ``algo``, ``seed``, ``env_steps``
@@ -45,8 +46,8 @@ def plot_curves(
     import matplotlib.pyplot as plt
     from matplotlib.ticker import EngFormatter
 
-    from rsp_rllib.report.stats import band_label, per_iteration_ci
-    from rsp_rllib.report.style import (
+    from rsp_rllib.experiments.report.stats import band_label, per_iteration_ci
+    from rsp_rllib.experiments.report.style import (
         FULL_WIDTH,
         algo_style,
         ideal_values,

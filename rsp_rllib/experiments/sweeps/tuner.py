@@ -1,7 +1,7 @@
 """Sweep plan -> Ray Tune experiments (one per Algorithm class) -> ResultGrids.
 
 Each trial is the project's own config for one (algorithm, beta, task, seed),
-built by :func:`rsp_rllib.train.build_config` exactly as ``rsp-rllib train``
+built by :func:`rsp_rllib.experiments.train.build_config` exactly as ``rsp-rllib train``
 builds it, and run by Tune with the Algorithm class (``MAPPO``, ``QMIX``) as the
 trainable. The runs of a sweep differ in several config fields at once (sharing
 mode, RSP options, the task's wrapper config), so the param space is Tune's own
@@ -24,9 +24,9 @@ import re
 from collections.abc import Callable
 from typing import Any
 
-from rsp_rllib.sweeps.grids import Run, SweepPlan
-from rsp_rllib.sweeps.storage import join, read_text, write_text
-from rsp_rllib.train import (
+from rsp_rllib.experiments.sweeps.grids import Run, SweepPlan
+from rsp_rllib.experiments.sweeps.storage import join, read_text, write_text
+from rsp_rllib.experiments.train import (
     build_config,
     eval_metrics,
     evaluation_episodes,

@@ -3,73 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import ast
 import json
-import math
 import sys
-from typing import Any
 
-from rsp_rllib.run_folder import RunFolderError
-
-
-def parse_env_config(pairs: list[str], flag: str = "--env-config") -> dict[str, Any]:
-    """``["n_agents=4", "noise=0.1"]`` -> ``{"n_agents": 4, "noise": 0.1}``.
-
-    Values are read as Python literals where they parse (numbers, bools, lists),
-    else kept as strings.
-    """
-    out: dict[str, Any] = {}
-    for pair in pairs:
-        key, sep, raw = pair.partition("=")
-        if not sep or not key:
-            raise argparse.ArgumentTypeError(f"{flag} expects key=value, got {pair!r}")
-        try:
-            out[key] = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            out[key] = raw
-    return out
-
-
-def _nonneg_float(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        v = float("nan")
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(
-            f"--beta must be a finite number >= 0, got {s}"
-        )
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"--beta must be >= 0, got {s}")
-    return v
-
-
-def _int_at_least(minimum: int, what: str):
-    """An argparse type: an integer >= ``minimum``, with a message naming ``what``."""
-
-    def parse(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            v = minimum - 1
-        if v < minimum:
-            raise argparse.ArgumentTypeError(
-                f"{what} must be an integer >= {minimum}, got {s}"
-            )
-        return v
-
-    parse.__name__ = what.lstrip("-").replace("-", "_")
-    return parse
-
-
-def _pos_int(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {s}")
-    return v
+from rsp_rllib.experiments.options import (
+    int_at_least,
+    nonneg_float,
+    parse_env_config,
+    positive_int,
+)
+from rsp_rllib.experiments.run_folder import RunFolderError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -90,14 +33,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="registered task (see `rsp-rllib list-tasks`) or a PettingZoo "
         "ParallelEnv factory as package.module:factory",
     )
-    t.add_argument("--steps", type=_pos_int, default=50_000, help="env steps")
-    t.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
+    t.add_argument("--steps", type=positive_int, default=50_000, help="env steps")
+    t.add_argument("--seed", type=int_at_least(0, "--seed"), default=0)
     t.add_argument(
         "--out", default=None, help="output dir (progress.parquet, summary.json)"
     )
     t.add_argument(
         "--beta",
-        type=_nonneg_float,
+        type=nonneg_float("--beta"),
         default=None,
         help="RSP preference-loss weight (RSP variants only)",
     )
@@ -119,12 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument(
         "--num-env-runners",
-        type=_int_at_least(0, "--num-env-runners"),
+        type=int_at_least(0, "--num-env-runners"),
         default=None,
         help="remote env runners (default: 1 for QMIX variants on 2+ CPUs, whose "
         "sampling then overlaps the updates; 0 for MAPPO)",
     )
-    t.add_argument("--num-envs-per-env-runner", type=_pos_int, default=None)
+    t.add_argument("--num-envs-per-env-runner", type=positive_int, default=None)
     t.add_argument(
         "--eval-every",
         type=int,
@@ -143,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument(
         "--checkpoint-every",
-        type=_pos_int,
+        type=positive_int,
         default=None,
         metavar="ITERS",
         help="save the algorithm to OUT/checkpoint every ITERS iterations and at the "
@@ -162,8 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--quiet", action="store_true", help="no per-iteration lines")
 
-    from rsp_rllib.sweeps.cli import add_sweep_arguments
-    from rsp_rllib.sweeps.grids import SWEEPS
+    from rsp_rllib.experiments.sweeps.cli import add_sweep_arguments
+    from rsp_rllib.experiments.sweeps.grids import SWEEPS
 
     sw = sub.add_parser(
         "sweep",
@@ -205,7 +148,7 @@ def _check_checkpoint_args(args: argparse.Namespace) -> None:
     if args.out is not None:
         from pathlib import Path
 
-        from rsp_rllib import run_folder
+        from rsp_rllib.experiments import run_folder
 
         out = Path(args.out)
         run_folder.check_resume_or_overwrite(args.resume, args.overwrite)
@@ -249,11 +192,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     if args.command == "sweep":
-        from rsp_rllib.sweeps.cli import run_from_args
+        from rsp_rllib.experiments.sweeps.cli import run_from_args
 
         return run_from_args(args.sweep, args)
     if args.command == "report":
-        from rsp_rllib.report.sweep_report import main_report
+        from rsp_rllib.experiments.report.sweep_report import main_report
 
         return main_report(args.results, args.out)
 
@@ -272,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         env_config = parse_env_config(args.env_config)
         overrides = parse_env_config(args.overrides, "--set")
         if overrides:  # Unknown fields named before Ray starts.
-            from rsp_rllib.train import apply_overrides
+            from rsp_rllib.experiments.train import apply_overrides
 
             apply_overrides(get_algorithm(args.algo).build(None), overrides)
         _check_checkpoint_args(args)
@@ -289,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from rsp_rllib.checkpoints import IncompatibleCheckpointError
-    from rsp_rllib.train import run_training
+    from rsp_rllib.experiments.train import run_training
 
     torch.set_num_threads(1)
     try:

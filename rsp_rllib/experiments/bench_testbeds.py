@@ -1,6 +1,6 @@
 """Speed of the third-party testbeds (SMAX, GRF): simulator, wrapper, training.
 
-``python -m rsp_rllib.bench_testbeds --tasks smax/smacv2_5_units --out
+``python -m rsp_rllib.experiments.bench_testbeds --tasks smax/smacv2_5_units --out
 results/testbeds`` measures, per task:
 
 1. **Raw env steps/s** under uniform random valid actions, of the simulator called
@@ -9,11 +9,12 @@ results/testbeds`` measures, per task:
    the wrapped task as RLlib steps it (:class:`~rsp_rllib.envs.RSPMultiAgentEnv`
    over the PettingZoo env), and their ratio (the wrappers' overhead); the
    array-stepped vector env of 16 envs the env runners step
-   (:func:`rsp_rllib.envs.vector.make_array_env`); for SMAX also the simulator
+   (:func:`rsp_rllib.envs.array_envs.make_array_env`); for SMAX also the simulator
    vmapped over 16 envs.
 2. **Training env steps/s** of each algorithm (default qmix, qmix-rsp, mappo,
-   mappo-rsp) with :func:`rsp_rllib.bench.throughput`: all built at once, warmed
-   up, then interleaved rounds. With 0 remote env runners both sampling paths
+   mappo-rsp) with :func:`rsp_rllib.experiments.bench.throughput`: all built at
+   once, warmed up, then interleaved rounds. With 0 remote env runners both
+   sampling paths
    (``--paths``: the array path and RLlib's loop, ``config.array_env``) are
    measured side by side; then the array path with each count of ``--runners``.
    Each row has its ratio to the single-env simulator rate of the same run.
@@ -40,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from rsp_rllib import constants as C
-from rsp_rllib.train import atomic_write_bytes, atomic_write_parquet
+from rsp_rllib.experiments.train import atomic_write_bytes, atomic_write_parquet
 
 #: Task family -> module exposing ``simulator_steps_per_second(scenario, seconds,
 #: seed)``.
@@ -117,10 +118,10 @@ def vector_steps_per_second(
     task: str, seconds: float, seed: int = 0, num_envs: int = SMAX_VMAP_ENVS
 ) -> float:
     """Joint env steps/s of the task's array-stepped vector env (what the env
-    runners step: :func:`rsp_rllib.envs.vector.make_array_env`), uniform random
+    runners step: :func:`rsp_rllib.envs.array_envs.make_array_env`), uniform random
     valid actions drawn in numpy, every output moved to numpy. Construction and the
     first steps (compilation) are not timed."""
-    from rsp_rllib.envs.vector import make_array_env
+    from rsp_rllib.envs.array_envs import make_array_env
 
     if not seconds > 0:
         raise ValueError(f"seconds must be positive, got {seconds!r}.")
@@ -276,7 +277,7 @@ def summarize_runs(
     Returns:
         The per-run summaries.
     """
-    from rsp_rllib.report import load_runs, plot_curves, summary_table
+    from rsp_rllib.experiments.report import load_runs, plot_curves, summary_table
 
     dirs = sorted(p.parent for p in runs_dir.rglob("summary.json"))
     if not dirs:
@@ -386,7 +387,7 @@ def main(argv: list[str] | None = None) -> int:
         simulator_module(task)
     algos = [a for a in args.algos.split(",") if a]
     for name in algos:
-        from rsp_rllib.bench import RMAPPO_SUFFIX
+        from rsp_rllib.experiments.bench import RMAPPO_SUFFIX
 
         base = name.removesuffix(RMAPPO_SUFFIX)
         get_algorithm(base)  # A clear error for an unknown name, before any work.
@@ -404,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
         raw = _merge(out / "raw_throughput.csv", raw, ["env", "measure"])
         atomic_write_bytes(out / "raw_throughput.csv", raw.to_csv(index=False).encode())
     if not args.skip_train:
-        from rsp_rllib.bench import throughput
+        from rsp_rllib.experiments.bench import throughput
 
         # Every algorithm stays built (idle actors) while one trains: declare
         # enough logical CPUs. The machine has 2 real cores.

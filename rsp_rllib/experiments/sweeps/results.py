@@ -3,7 +3,7 @@
 One row per (trial, training iteration). Rows come from each trial's
 ``Result.metrics_dataframe`` (Tune's own record of every reported result), put
 back into the shape of ``algo.train()``'s result and read by
-:func:`rsp_rllib.train.flatten_result`, so a sweep's columns are those of
+:func:`rsp_rllib.experiments.train.flatten_result`, so a sweep's columns are those of
 ``rsp-rllib train``'s ``progress.parquet``. Greedy evaluation metrics (``eval_*``)
 are filled in the rows where the policy was evaluated.
 
@@ -26,10 +26,10 @@ import pyarrow as pa
 
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import get_algorithm
-from rsp_rllib.sweeps.grids import SweepPlan
-from rsp_rllib.sweeps.storage import join, write_parquet
-from rsp_rllib.sweeps.tuner import EVAL_FRESH_KEY, STEPS_KEY, SWEEP_KEY
-from rsp_rllib.train import flatten_result
+from rsp_rllib.experiments.sweeps.grids import SweepPlan
+from rsp_rllib.experiments.sweeps.storage import join, write_parquet
+from rsp_rllib.experiments.sweeps.tuner import EVAL_FRESH_KEY, STEPS_KEY, SWEEP_KEY
+from rsp_rllib.experiments.train import flatten_result
 
 #: Partition column (the sweep's name, e.g. "ablation-smoke").
 PARTITION = "sweep"
@@ -162,7 +162,7 @@ def trial_rows(result: Any) -> list[dict[str, Any]]:
         if unknown:
             raise ValueError(
                 f"metrics {sorted(unknown)} are not in the sweep results schema; "
-                "add them to rsp_rllib.sweeps.results._METRIC_FIELDS"
+                "add them to rsp_rllib.experiments.sweeps.results._METRIC_FIELDS"
             )
         row = {
             "sweep_kind": sweep["sweep"],
@@ -251,7 +251,7 @@ def read_results(path: str, *, strict: bool = False) -> pd.DataFrame:
     Raises:
         ValueError: If ``path`` is none of these, or no file could be read.
     """
-    from rsp_rllib.sweeps.storage import is_uri
+    from rsp_rllib.experiments.sweeps.storage import is_uri
 
     parts = None if is_uri(str(path)) else _local_parts(Path(path))
     if parts is None:

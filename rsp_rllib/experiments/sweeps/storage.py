@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from rsp_rllib.files import atomic_write_bytes
+from rsp_rllib.experiments.files import atomic_write_bytes
 
 
 def is_uri(path: str) -> bool:

@@ -14,8 +14,9 @@ Two parts, one table row each (task x phase):
 
 Usage::
 
-    python -m rsp_rllib.target_by_task --train-tasks builtin/distinct_roles=20000 \\
-        builtin/same_action=20000 --seeds 0 1 2
+    python -m rsp_rllib.experiments.target_by_task \\
+        --train-tasks builtin/distinct_roles=20000 builtin/same_action=20000 \\
+        --seeds 0 1 2
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from rsp_rllib import constants as C
-from rsp_rllib.files import atomic_write_bytes
+from rsp_rllib.experiments.files import atomic_write_bytes
 
 TRAIN_ALGOS = ("mappo-rsp", "qmix-rsp")
 #: Progress-row columns the trained part reads (``rsp/...`` learner metrics).
@@ -115,7 +116,7 @@ def trained(task: str, algo: str, steps: int, seeds: list[int], runs: Path) -> d
     """Mean over seeds of the last iteration's RSP learner metrics (trains the
     runs that have no ``summary.json`` yet)."""
     from rsp_rllib.algorithms.rsp_options import RSPOptions
-    from rsp_rllib.train import run_training
+    from rsp_rllib.experiments.train import run_training
 
     beta = RSPOptions().beta  # The default in force: part of the run's name.
     rows = []
@@ -231,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     md = [
         "# RSP's preference target by task",
         "",
-        "Written by `python -m rsp_rllib.target_by_task` (arguments in "
+        "Written by `python -m rsp_rllib.experiments.target_by_task` (arguments in "
         "`results/README.md`). x = relative observation spread, T = "
         "smooth_step(tau - x) with the default tau / gamma, g = the learned gate; "
         "`random` = uniformly random valid actions, other phases = the last "

@@ -30,7 +30,7 @@ import pandas as pd
 
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
-from rsp_rllib.files import atomic_write_bytes, atomic_write_parquet
+from rsp_rllib.experiments.files import atomic_write_bytes, atomic_write_parquet
 
 #: EPyMARL on this machine, MPE simple_spread (from the project brief).
 EPYMARL_STEPS_PER_S = {"qmix": 480.0, "mappo": 360.0}
@@ -181,7 +181,7 @@ def learning(
     tasks, algos, seeds, steps: int, out: Path
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """One run per (task, algo, seed); returns (summaries, all progress rows)."""
-    from rsp_rllib.train import run_training
+    from rsp_rllib.experiments.train import run_training
 
     summaries, progress = [], []
     for task in tasks:
@@ -215,7 +215,7 @@ def learning_part(
 ) -> None:
     """Runs ``learning`` and writes ``<name>.csv``, ``<name>_progress.parquet``,
     ``<name>.md`` (mean +- std over seeds) and ``<name>_curves.png``."""
-    from rsp_rllib.report import plot_curves, summary_table
+    from rsp_rllib.experiments.report import plot_curves, summary_table
 
     summ, prog = learning(tasks, algos, list(range(seeds)), steps, out)
     csv = summ.drop(columns=["env_config"]).to_csv(index=False)
