@@ -3,7 +3,8 @@
 Usage: python scripts/beta_table.py RESULTS_DATASET OUT.md
 
 Reads the sweep dataset (``rsp-rllib sweep ... --results RESULTS_DATASET``) with
-``rsp_rllib.experiments.sweeps.results.read_results``; per finished trial its last iteration;
+``rsp_rllib.experiments.sweeps.dataset.read_results``; per finished trial its last
+iteration;
 mean +- std over seeds per (task, algo, beta). Also writes OUT.csv (one row per
 trial).
 """
@@ -16,7 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 from rsp_rllib.experiments.files import atomic_write_bytes
-from rsp_rllib.experiments.sweeps.results import read_results
+from rsp_rllib.experiments.sweeps.dataset import read_results
 
 METRICS = {
     "eval_episode_return_mean": "greedy return",

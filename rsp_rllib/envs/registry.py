@@ -28,6 +28,7 @@ __all__ = [
     "TaskSpec",
     "UnknownTaskError",
     "get_task",
+    "ideal_values",
     "list_tasks",
     "make_parallel_env",
     "register_task",
@@ -450,3 +451,20 @@ for _scenario, _n_agents in smax.SMAX_SCENARIOS.items():
             extra=smax.SMAX_EXTRA,
         )
     )
+
+
+def ideal_values(task: str) -> dict[str, float]:
+    """A task's ideal values as numbers: ``{"return": ..., "rsa": ...}`` (the ones
+    it declares; empty for an import path or an unknown name)."""
+    try:
+        spec = get_task(task)
+    except (KeyError, ValueError):
+        return {}
+    out: dict[str, float] = {}
+    if spec.ideal_return is not None:
+        out["return"] = float(spec.ideal_return)
+    if spec.ideal_rsa is not None:
+        out["rsa"] = {"1": 1.0, "1/n": 1.0 / spec.n_agents}.get(
+            spec.ideal_rsa, float("nan")
+        )
+    return out

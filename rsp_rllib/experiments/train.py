@@ -521,7 +521,17 @@ def _run(
 
 #: Sub-folder of ``out`` that holds the run's checkpoint.
 CHECKPOINT_DIR = run_folder.CHECKPOINT_DIR
-_RUN_COLUMNS = ("algo", "variant", "env", "seed", "beta")
+#: The columns a run's progress rows carry about the run itself (first, in order).
+_RUN_COLUMNS = (
+    "algo",
+    "base",
+    "variant",
+    "env",
+    "seed",
+    "beta",
+    "ideal_return",
+    "ideal_rsa",
+)
 
 
 #: Sub-folder of ``out`` with the TensorBoard event files (``tensorboard --logdir``).
@@ -594,18 +604,32 @@ def _rows_before(progress: Path, iteration: int) -> list[dict[str, Any]]:
     if not progress.exists():
         return []
     df = pd.read_parquet(progress)
-    df = df[df["iteration"] < iteration].drop(columns=list(_RUN_COLUMNS))
+    df = df[df["iteration"] < iteration]
+    # Files of runs before base / ideal_* existed lack those columns.
+    df = df.drop(columns=[c for c in _RUN_COLUMNS if c in df])
     # Missing values back to None, as the rows of a run in progress hold them.
     return df.astype(object).where(df.notna(), None).to_dict("records")
 
 
 def _frame(rows, algo, variant, env, seed, beta) -> pd.DataFrame:
+    """The run's rows with what a report needs to know about the run (algorithm,
+    base, variant, task and its ideal values), so reading them needs no registry."""
+    from rsp_rllib.envs.registry import ideal_values
+
+    ideal = ideal_values(env)
+    run = {
+        "algo": algo,
+        "base": variant.base,
+        "variant": variant.variant,
+        "env": env,
+        "seed": seed,
+        "beta": beta,
+        "ideal_return": ideal.get("return"),
+        "ideal_rsa": ideal.get("rsa"),
+    }
     df = pd.DataFrame(rows)
-    df.insert(0, "algo", algo)
-    df.insert(1, "variant", variant.variant)
-    df.insert(2, "env", env)
-    df.insert(3, "seed", seed)
-    df.insert(4, "beta", beta)
+    for i, col in enumerate(_RUN_COLUMNS):
+        df.insert(i, col, run[col])
     return df
 
 

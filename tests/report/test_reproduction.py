@@ -15,7 +15,7 @@ from rsp_rllib.experiments.report.reproduction import (
     runs_table,
     write_reproduction,
 )
-from rsp_rllib.experiments.sweeps.results import SCHEMA, write_results
+from rsp_rllib.experiments.sweeps.dataset import SCHEMA, write_results
 
 COLUMNS = [f.name for f in SCHEMA if f.name != "sweep"]
 

@@ -12,7 +12,7 @@ from rsp_rllib.experiments.report.sweep_report import (
     main_report,
     write_report,
 )
-from rsp_rllib.experiments.sweeps.results import COLUMNS, write_results
+from rsp_rllib.experiments.sweeps.dataset import COLUMNS, write_results
 
 #: The committed smoke-sweep dataset.
 REPO_RESULTS = (
@@ -198,7 +198,7 @@ def test_report_names_a_damaged_or_foreign_file_and_goes_on(tmp_path, capsys):
     import shutil
 
     from rsp_rllib.experiments.report.sweep_report import main_report
-    from rsp_rllib.experiments.sweeps.results import read_results
+    from rsp_rllib.experiments.sweeps.dataset import read_results
 
     storage = tmp_path / "storage"
     shutil.copytree(REPO_RESULTS, storage / "rsp_results")
@@ -230,11 +230,19 @@ def test_one_look_for_every_figure(tmp_path):
     )
 
     # RSP has one colour on both bases; the base sets the line style.
-    assert algo_style("mappo-rsp")["color"] == VARIANT_COLORS["rsp"]
-    assert algo_style("qmix-rsp") == {"color": VARIANT_COLORS["rsp"], "ls": "--"}
-    assert algo_style("mappo")["color"] == algo_style("qmix")["color"]
-    assert ideal_values("builtin/distinct_roles") == {"return": 25.0, "rsa": 1 / 3}
-    assert ideal_values("builtin/same_action") == {"return": 25.0, "rsa": 1.0}
+    assert algo_style("mappo", "rsp")["color"] == VARIANT_COLORS["rsp"]
+    assert algo_style("qmix", "rsp") == {"color": VARIANT_COLORS["rsp"], "ls": "--"}
+    assert algo_style("mappo", "shared+id")["color"] == VARIANT_COLORS["shared+id"]
+    assert algo_style(None, None) == {"color": None, "ls": "-"}
+    # Ideal values come from the rows (written by the run), not from a registry.
+    rows = pd.DataFrame({"ideal_return": [25.0, 25.0], "ideal_rsa": [1 / 3, 1 / 3]})
+    assert ideal_values(rows) == {"return": 25.0, "rsa": 1 / 3}
+    assert ideal_values(pd.DataFrame({"ideal_rsa": [None]})) == {}
+    from rsp_rllib.envs.registry import ideal_values as task_ideal
+
+    assert task_ideal("builtin/distinct_roles") == {"return": 25.0, "rsa": 1 / 3}
+    assert task_ideal("builtin/same_action") == {"return": 25.0, "rsa": 1.0}
+    assert task_ideal("pkg.mod:factory") == {}
     # plot_curves writes the PNG and the PDF.
     rows = [
         {
@@ -291,3 +299,20 @@ def test_report_of_a_single_run_folder(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main_report(str(tmp_path / "empty")) == 2
     assert "a run folder of `rsp-rllib train --out`" in capsys.readouterr().err
+
+
+def test_reporting_a_dataset_needs_neither_torch_nor_ray(tmp_path):
+    """Reading a sweep's dataset and writing its report uses pandas, pyarrow and
+    matplotlib only: the rows carry base, variant and the task's ideal values."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from rsp_rllib.experiments.report.sweep_report import main_report\n"
+        f"assert main_report({str(REPO_RESULTS)!r}, {str(tmp_path / 'r')!r}) == 0\n"
+        "heavy = sorted(m for m in ('torch', 'ray', 'jax') if m in sys.modules)\n"
+        "assert not heavy, heavy\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+    assert list((tmp_path / "r").glob("*.png"))

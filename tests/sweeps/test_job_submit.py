@@ -17,7 +17,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from rsp_rllib.experiments.sweeps.results import read_results
+from rsp_rllib.experiments.sweeps.dataset import read_results
 from tests.sweeps.ray_procs import (
     free_ports,
     kill_ray,

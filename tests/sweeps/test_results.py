@@ -6,15 +6,14 @@ import pandas as pd
 import pytest
 from ray.tune import Result
 
-from rsp_rllib.experiments.sweeps.results import (
+from rsp_rllib.experiments.sweeps.dataset import (
     COLUMNS,
     SCHEMA,
-    _regroup,
     partition_path,
     read_results,
-    trial_rows,
     write_results,
 )
+from rsp_rllib.experiments.sweeps.results import _regroup, trial_rows
 from rsp_rllib.experiments.train import flatten_result
 
 

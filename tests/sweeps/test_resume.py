@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from rsp_rllib.experiments.sweeps.results import read_results
+from rsp_rllib.experiments.sweeps.dataset import read_results
 from tests.sweeps.ray_procs import (
     kill_ray,
     kill_tree,

@@ -3,7 +3,7 @@
 import pandas as pd
 import pytest
 
-from rsp_rllib.experiments.sweeps.results import COLUMNS, read_results, write_results
+from rsp_rllib.experiments.sweeps.dataset import COLUMNS, read_results, write_results
 from rsp_rllib.experiments.sweeps.storage import (
     absolute,
     is_uri,

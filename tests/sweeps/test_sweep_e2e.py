@@ -7,7 +7,7 @@ from ray.tune.utils.log import set_verbosity
 
 from rsp_rllib.algorithms.rsp_options import RSPOptions
 from rsp_rllib.experiments.cli import main
-from rsp_rllib.experiments.sweeps.results import read_results
+from rsp_rllib.experiments.sweeps.dataset import read_results
 
 
 def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):
@@ -57,6 +57,9 @@ def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):
             and g["rsa_mean"].between(1 / 3, 1).all()
         )
         assert g["trial_complete"].all() and g["trial_status"].eq("ok").all()
+        # Written by the trial when it ran: a report needs no registry.
+        assert g["base"].eq("mappo").all()
+        assert g["ideal_return"].eq(25.0).all() and g["ideal_rsa"].eq(1 / 3).all()
         if run == "mappo-rsp":
             default_beta = RSPOptions().beta  # The variant's beta in force.
             assert g["beta"].eq(default_beta).all() and g["variant"].eq("rsp").all()

@@ -68,7 +68,7 @@ def plot_curves(
         )
         for r, task in enumerate(tasks):
             sub = df[df["env"] == task]
-            ideal = ideal_values(task)
+            ideal = ideal_values(sub)
             for c, (col, label) in enumerate(metrics):
                 ax = axes[r][c]
                 for algo, g in sub.groupby("algo", sort=True):
@@ -76,9 +76,8 @@ def plot_curves(
                     if g.empty:
                         continue
                     # Seeds aligned on the iteration index (same batch per iteration).
-                    plot_mean_band(
-                        ax, per_iteration_ci(g, col), label=algo, **algo_style(algo)
-                    )
+                    style = algo_style(_first(g, "base"), _first(g, "variant"))
+                    plot_mean_band(ax, per_iteration_ci(g, col), label=algo, **style)
                 if col.startswith("rsa") and "rsa" in ideal:
                     reference_line(ax, ideal["rsa"], "ideal RSA")
                 if "return" in col and "return" in ideal:
@@ -96,6 +95,11 @@ def plot_curves(
         save_figure(fig, out)
         plt.close(fig)
     return out
+
+
+def _first(rows: pd.DataFrame, col: str) -> str | None:
+    """The column's first value, None where the rows lack the column."""
+    return str(rows[col].iloc[0]) if col in rows and rows[col].notna().any() else None
 
 
 def summary_table(summaries: pd.DataFrame, value_cols: list[str]) -> pd.DataFrame:

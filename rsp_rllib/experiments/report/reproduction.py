@@ -255,7 +255,7 @@ def write_reproduction(
 ) -> list[Path]:
     """Writes runs.csv, the curves and claims.md for the dataset at ``results``."""
     from rsp_rllib.experiments.report.sweep_report import plot_sweep_curves
-    from rsp_rllib.experiments.sweeps.results import read_results
+    from rsp_rllib.experiments.sweeps.dataset import read_results
 
     df = read_results(results)
     out = Path(out_dir)

@@ -57,36 +57,26 @@ def paper_rc() -> dict[str, Any]:
     }
 
 
-def algo_style(algo: str) -> dict[str, Any]:
-    """``{"color", "ls"}`` of a registered algorithm name (e.g. "qmix-rsp"); an
-    unknown name gets matplotlib's next colour and a solid line."""
-    from rsp_rllib.algorithms.registry import ALGORITHMS
-
-    variant = ALGORITHMS.get(algo)
-    if variant is None:
-        return {"color": None, "ls": "-"}
+def algo_style(base: str | None, variant: str | None) -> dict[str, Any]:
+    """``{"color", "ls"}`` of an algorithm from its result rows' ``base`` (line
+    style) and ``variant`` (colour); unknown or missing ones get matplotlib's next
+    colour and a solid line."""
     return {
-        "color": VARIANT_COLORS.get(variant.variant),
-        "ls": BASE_STYLES.get(variant.base, "-"),
+        "color": VARIANT_COLORS.get(variant) if variant else None,
+        "ls": BASE_STYLES.get(base, "-") if base else "-",
     }
 
 
-def ideal_values(task: str) -> dict[str, float]:
-    """A registered task's ideal values: ``{"return": ..., "rsa": ...}`` (the ones
-    it declares; empty for an unregistered task)."""
-    from rsp_rllib.envs.registry import get_task
-
-    try:
-        spec = get_task(task)
-    except (KeyError, ValueError):
-        return {}
+def ideal_values(rows: Any) -> dict[str, float]:
+    """``{"return": ..., "rsa": ...}`` from the ``ideal_return`` / ``ideal_rsa``
+    columns of one task's result rows (as the run wrote them); empty where the
+    task declares none or the rows predate those columns."""
     out: dict[str, float] = {}
-    if spec.ideal_return is not None:
-        out["return"] = float(spec.ideal_return)
-    if spec.ideal_rsa is not None:
-        out["rsa"] = {"1": 1.0, "1/n": 1.0 / spec.n_agents}.get(
-            spec.ideal_rsa, float("nan")
-        )
+    for key, col in (("return", "ideal_return"), ("rsa", "ideal_rsa")):
+        if col in rows:
+            values = rows[col].dropna()
+            if not values.empty:
+                out[key] = float(values.iloc[0])
     return out
 
 

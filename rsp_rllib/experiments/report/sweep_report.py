@@ -95,8 +95,8 @@ def _style(df: pd.DataFrame, run: str, runs: list[str]) -> dict:
     }
 
 
-def _reference_lines(ax, task: str, col: str) -> None:
-    ideal = ideal_values(task)
+def _reference_lines(ax, task_rows: pd.DataFrame, col: str) -> None:
+    ideal = ideal_values(task_rows)
     if col == TRAIN_RSA and "rsa" in ideal:
         reference_line(ax, ideal["rsa"], "ideal RSA")
     elif col in (TEST_RETURN, "episode_return_mean") and "return" in ideal:
@@ -112,7 +112,7 @@ def plot_sweep_curves(df: pd.DataFrame, out_png: Path, title: str) -> Path:
     seeds; the title says which). Written as PNG and PDF.
 
     Args:
-        df: One sweep's rows (``rsp_rllib.experiments.sweeps.results.SCHEMA``).
+        df: One sweep's rows (``rsp_rllib.experiments.sweeps.dataset.SCHEMA``).
         out_png: Where to write the figure (the PDF goes beside it).
         title: Figure title.
     """
@@ -149,7 +149,7 @@ def plot_sweep_curves(df: pd.DataFrame, out_png: Path, title: str) -> Path:
                         ms=3,
                     )
                     handles.setdefault(run, line)
-                _reference_lines(ax, task, col)
+                _reference_lines(ax, sub, col)
                 ax.set_title(task)
                 ax.set_ylabel(LABELS.get(col, col))
                 ax.set_xlabel("env steps")
@@ -354,7 +354,7 @@ def write_run_report(run_dir: str | Path, out_dir: str | Path) -> list[Path]:
 
 def main_report(results: str, out: str | None = None) -> int:
     """``rsp-rllib report``: returns the exit status."""
-    from rsp_rllib.experiments.sweeps.results import read_results
+    from rsp_rllib.experiments.sweeps.dataset import read_results
     from rsp_rllib.experiments.sweeps.storage import is_uri
 
     if out is None and is_uri(results):

@@ -237,7 +237,8 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
     import ray
     import torch
 
-    from rsp_rllib.experiments.sweeps.results import collect, write_results
+    from rsp_rllib.experiments.sweeps.dataset import write_results
+    from rsp_rllib.experiments.sweeps.results import collect
 
     torch.set_num_threads(1)
     written: dict[str, Any] = {}
@@ -303,7 +304,8 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
 
 def _collect_only(plan: SweepPlan, storage: str, results: str) -> int:
     """``--collect``: the dataset from Tune's storage, nothing run."""
-    from rsp_rllib.experiments.sweeps.results import collect, write_results
+    from rsp_rllib.experiments.sweeps.dataset import write_results
+    from rsp_rllib.experiments.sweeps.results import collect
     from rsp_rllib.experiments.sweeps.tuner import collect_grids
 
     grids = collect_grids(plan, storage)

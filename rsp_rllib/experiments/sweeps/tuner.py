@@ -190,6 +190,23 @@ def _same(a: Any, b: Any) -> bool:
         return False
 
 
+def run_metadata(algo: str, task: str) -> dict[str, Any]:
+    """What a trial's result rows carry about its algorithm and task, so that
+    reading the dataset needs no registry: ``base``, ``variant``,
+    ``ideal_return`` and ``ideal_rsa`` (None where the task declares none)."""
+    from rsp_rllib.algorithms.registry import get_algorithm
+    from rsp_rllib.envs.registry import ideal_values
+
+    variant = get_algorithm(algo)
+    ideal = ideal_values(task)
+    return {
+        "base": variant.base,
+        "variant": variant.variant,
+        "ideal_return": ideal.get("return"),
+        "ideal_rsa": ideal.get("rsa"),
+    }
+
+
 def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
     """Tune param space of one experiment (see the module docstring)."""
     from ray import tune
@@ -211,6 +228,7 @@ def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
                     if options is not None and options.gate == "learned"
                     else None
                 ),
+                **run_metadata(run.algo, task),
             }
     first = next(iter(dicts.values()))
     keys = set().union(*(d.keys() for d in dicts.values()))
@@ -232,7 +250,7 @@ def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
         "task": tune.grid_search(list(plan.tasks)),
         **{
             key: tune.sample_from(_Pick({p: m[key] for p, m in meta.items()}))
-            for key in ("algo", "run_index", "beta")
+            for key in next(iter(meta.values()))
         },
     }
     return space
