@@ -4,9 +4,8 @@ A learner update allocates and frees dozens of tensors of a few MB (QMIX: rows o
 128 episodes x agents x steps). glibc serves allocations above its mmap threshold
 with fresh ``mmap`` pages and unmaps them on free, so every update page-faults on
 all of that memory again. Raising the mmap and trim thresholds keeps the freed
-memory in the heap for reuse. Measured on the 2-core machine (one process,
-learner update on a 128-episode MPE batch): QMIX 77.7 -> 70.4 ms, QMIX-RSP
-110.4 -> 92.0 ms.
+memory in the heap for reuse, which makes QMIX's and QMIX-RSP's updates faster
+(measured: ``results/performance.md``, "Figures the code's comments cite").
 
 Set ``RSP_RLLIB_MALLOC_TUNING=0`` to leave the allocator alone.
 """

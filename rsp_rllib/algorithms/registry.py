@@ -110,9 +110,8 @@ ALGORITHMS: dict[str, AlgoVariant] = {
             "qmix-rsp-grutrunk",
             "qmix",
             "rsp-gru-trunk",
-            "QMIX-RSP with a second GRU as the individual trunk (about 0.7x QMIX's "
-            "speed; learns like the default on the built-in tasks, "
-            "results/qmix/rsp_trunk_kinds.md)",
+            "QMIX-RSP with a second GRU as the individual trunk (slower than the "
+            "default; speed and learning: results/qmix/rsp_trunk_kinds.md)",
             lambda beta: QMIXConfig().rsp(individual_trunk="gru", **_rsp_kwargs(beta)),
             uses_beta=True,
         ),

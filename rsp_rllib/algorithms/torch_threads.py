@@ -14,9 +14,9 @@ from collections.abc import Iterator
 import torch
 
 #: [decision] default learner threads: the CPUs this process may use and nothing
-#: else does meanwhile, at most 2 (measured on 2 cores: QMIX's update 80 -> 60 ms
-#: with 2 threads; while a runner samples alongside, 2 threads made QMIX 1.5x
-#: slower than 1; more than 2 not measured).
+#: else does meanwhile, at most 2 (on 2 cores, 2 threads speed QMIX's update up,
+#: and slow it down while a runner samples alongside; more than 2 not measured;
+#: figures: results/performance.md, "Figures the code's comments cite").
 MAX_DEFAULT_LEARNER_THREADS = 2
 
 
@@ -26,8 +26,9 @@ def usable_cpus() -> int:
     Its affinity mask where the OS has one, and inside a Ray worker (a Tune
     trial, an env runner, a learner actor) at most the CPUs Ray granted it: the
     trials of a sweep share a node's cores, and each trial taking every core for
-    its learner's threads oversubscribes them (measured on 2 cores: two QMIX-RSP
-    trials side by side with 2 learner threads each ran 4.8x slower than with 1).
+    its learner's threads oversubscribes them (two QMIX-RSP trials side by side on
+    2 cores ran several times slower with 2 learner threads each than with 1;
+    results/performance.md, "Figures the code's comments cite").
     """
     try:
         cpus = len(os.sched_getaffinity(0))

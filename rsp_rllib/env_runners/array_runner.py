@@ -1,8 +1,9 @@
 """ArrayEnvRunner: RLlib's MultiAgentEnvRunner sampling an array-stepped vector env.
 
 RLlib's loop builds per-agent dicts, runs the env-to-module and module-to-env
-connector pipelines and appends to every agent's episode at every env step (about
-0.7 ms of Python per SMAX step here, more than the JAX simulator itself). This
+connector pipelines and appends to every agent's episode at every env step (more
+Python per SMAX step than the JAX simulator itself takes; ``results/performance.md``,
+"Figures the code's comments cite"). This
 runner steps an :class:`~rsp_rllib.envs.vector.ArrayVectorEnv` (N envs as numpy
 arrays: SMAX in one JAX call, any other task through
 :class:`~rsp_rllib.envs.sequential.SequentialArrayEnv`), runs one batched module forward

@@ -111,7 +111,7 @@ SMAX_EXTRA = "smax"
 NOOP_ACTION = 4
 #: What JAX gets unless the user set these variables before jax was imported: the
 #: CPU, one intra-op thread, and a persistent compilation cache in the user's cache
-#: folder (a simulator compiles in 5-20 s here; from the cache in about 1 s).
+#: folder (a simulator compiles in seconds; from the cache, much faster).
 JAX_ENV_DEFAULTS: dict[str, str] = {
     "JAX_PLATFORMS": "cpu",
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",

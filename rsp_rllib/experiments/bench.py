@@ -32,9 +32,6 @@ from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
 from rsp_rllib.experiments.files import atomic_write_bytes, atomic_write_parquet
 
-#: EPyMARL on this machine, MPE simple_spread (from the project brief).
-EPYMARL_STEPS_PER_S = {"qmix": 480.0, "mappo": 360.0}
-
 THROUGHPUT_TASKS = ("mpe/simple_spread", "builtin/distinct_roles")
 LEARNING_TASKS = ("builtin/distinct_roles", "builtin/same_action")
 MPE_LEARNING = ("mappo", "mappo-rsp", "qmix", "qmix-rsp")
@@ -166,12 +163,6 @@ def throughput(
 
     df["ratio_to_base"] = [
         r.env_steps_per_s / base[base_of(r)] if base_of(r) in base else None
-        for r in df.itertuples()
-    ]
-    df["vs_epymarl"] = [
-        r.env_steps_per_s / EPYMARL_STEPS_PER_S[get_algorithm(r.algo).base]
-        if r.env == "mpe/simple_spread"
-        else None
         for r in df.itertuples()
     ]
     return df

@@ -187,10 +187,10 @@ def default_num_env_runners(config: Any) -> int:
 
     [decision] QMIX samples ahead with remote runners (its next sample runs on
     another core while the driver updates), so one runner makes it faster on any
-    machine with a second core: MPE simple_spread on 2 cores, 727 -> 1076 env
-    steps/s (results/bench/throughput.csv), with the same learning over 3 seeds
-    (results/qmix/rsp_trunk_kinds.md, rsp_trunk_kinds_mpe.md). MAPPO samples and
-    updates in turn, and one runner made it slower there (1183 -> 961): 0.
+    machine with a second core, with the same learning (speed:
+    results/bench/throughput.csv; learning over 3 seeds:
+    results/qmix/rsp_trunk_kinds.md, rsp_trunk_kinds_mpe.md). MAPPO samples and
+    updates in turn, and one runner made it slower there: 0.
     """
     from rsp_rllib.algorithms.qmix import QMIXConfig
     from rsp_rllib.algorithms.torch_threads import usable_cpus

@@ -255,9 +255,9 @@ class RSPRecurrentQNetwork(nn.Module):
     [decision] The individual trunk is feed-forward by default. Memory stays in
     the shared network, which Q_I,a only corrects (the gate g is memoryless too).
     A second GRU costs as much as the shared one (the learner's GRU passes over
-    128 episodes dominate QMIX's update): QMIX-RSP ran at 0.66-0.71x QMIX's env
-    steps/s with it, against 0.84x feed-forward, and learned no better on the
-    built-in tasks over 3 seeds (results/qmix/rsp_trunk_kinds.md).
+    128 episodes dominate QMIX's update): QMIX-RSP ran clearly slower with it than
+    feed-forward and learned no better on the built-in tasks over 3 seeds
+    (results/qmix/rsp_trunk_kinds.md).
     * g: the weight network, an MLP (tanh hidden layers, sigmoid output) on the
       agent's raw observation, one scalar per row and timestep; ``gate=False``
       gives the Eq. 7 sum ``Q_S + Q_I,a`` (the "no weight network" ablation).
