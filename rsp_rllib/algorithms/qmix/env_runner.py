@@ -5,11 +5,12 @@ and a GRU state per (env, agent). RLlib's generic loop runs the connector pipeli
 per-agent episode bookkeeping and per-step metrics for every env step (Python that
 costs more than QMIX's own step; ``results/performance.md``); this loop instead
 stacks all envs' and agents' observations into one ``[num_envs * n_agents, ...]``
-batch per step, runs one batched GRU step, and writes each env's data into preallocated numpy arrays. A finished episode is
-returned as a :class:`~rsp_rllib.algorithms.qmix.replay.JointEpisode` and, once, as
-an RLlib ``MultiAgentEpisode`` for the callbacks (``on_episode_end``) and RLlib's own
-episode metrics. Everything else (env creation, module, weights, state,
-checkpointing, ``get_metrics``) is the parent's.
+batch per step, runs one batched GRU step, and writes each env's data into
+preallocated numpy arrays. A finished episode is returned as a
+:class:`~rsp_rllib.algorithms.qmix.replay.JointEpisode` and, once, as an RLlib
+``MultiAgentEpisode`` for the callbacks (``on_episode_end``) and RLlib's own episode
+metrics. Everything else (env creation, module, weights, state, checkpointing,
+``get_metrics``) is the parent's.
 
 Sampling semantics:
 
