@@ -12,6 +12,7 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.utils import force_list
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms.rllib_private import user_connector_factories
 from rsp_rllib.algorithms.rsp_options import RSPOptions, split_search_spaces
 from rsp_rllib.algorithms.wiring import (
     EnvToModuleFactory,
@@ -106,12 +107,13 @@ def enable_rsp(
     )
     from rsp_rllib.algorithms.mappo.mappo_learner import RSPPPOTorchLearner
 
+    user = user_connector_factories(config)
     new.env_runners(
-        env_to_module_connector=EnvToModuleFactory(ids, config._env_to_module_connector)
+        env_to_module_connector=EnvToModuleFactory(ids, user["env_to_module"])
     )
     new.learners(
         learner_class=RSPPPOTorchLearner,
-        learner_connector=LearnerFactory(ids, options, config._learner_connector),
+        learner_connector=LearnerFactory(ids, options, user["learner"]),
         learner_config_dict={
             **(config.learner_config_dict or {}),
             C.RSP_LEARNER_CONFIG_KEY: {**options.to_dict(), **spaces},

@@ -335,7 +335,10 @@ def test_cli_bad_names_exit_2_with_message(argv, message, capsys):
         (["--beta", "nan"], "--beta must be a finite number >= 0, got nan"),
         (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
         (["--num-env-runners", "-1"], "--num-env-runners must be an integer >= 0"),
-        (["--num-envs-per-env-runner", "0"], "expected an integer >= 1, got 0"),
+        (
+            ["--num-envs-per-env-runner", "0"],
+            "--num-envs-per-env-runner must be an integer >= 1, got 0",
+        ),
         (["--trunk", "lstm"], "invalid choice: 'lstm'"),
         (["--steps", "1e5"], "expected an integer >= 1, got 1e5"),
     ],

@@ -12,6 +12,7 @@ import pytest
 from rsp_rllib.envs import SameActionEnv
 from rsp_rllib.experiments.cli import main
 from rsp_rllib.experiments.options import parse_env_config
+from rsp_rllib.experiments.run_spec import TrialOptions
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -213,6 +214,11 @@ def test_set_overrides_and_standard_logs(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["overrides"] == {"lr": 0.001, "num_epochs": 2}
+    # Every trial option is in summary.json, as given (None = the default).
+    assert summary["options"] == {
+        **TrialOptions().to_dict(),
+        "overrides": {"lr": 0.001, "num_epochs": 2},
+    }
     csv = pd.read_csv(out / "progress.csv")
     assert {"episode_return_mean", "rsa_mean", "rsp_gate_mean"} <= set(csv.columns)
     tags = set(tensorboard_scalar_tags(out / "tb"))

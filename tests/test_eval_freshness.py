@@ -11,6 +11,7 @@ import math
 
 import pandas as pd
 
+from rsp_rllib.experiments.run_spec import TrialOptions
 from rsp_rllib.experiments.sweeps.tuner import (
     EVAL_FRESH_KEY,
     PROGRESS_KEY,
@@ -31,7 +32,7 @@ def test_progress_rows_carry_only_their_own_evaluation(ray_start, tmp_path):
     # MAPPO samples 2000 env steps per iteration; eval every 3000 -> every 2nd.
     summary = run_training(
         algo="mappo", env=TASK, steps=8000, seed=0, out=tmp_path,
-        eval_every_steps=3000, verbose=False, num_env_runners=0,
+        eval_every_steps=3000, verbose=False, options=TrialOptions(num_env_runners=0),
     )  # fmt: skip
     df = pd.read_parquet(tmp_path / "progress.parquet")
     assert df["env_steps"].tolist() == [2000, 4000, 6000, 8000]
@@ -41,7 +42,11 @@ def test_progress_rows_carry_only_their_own_evaluation(ray_start, tmp_path):
 
 def test_sweep_hook_evaluates_the_final_policy_at_the_budget(ray_start):
     config = build_config(
-        algo="mappo", env=TASK, seed=0, eval_every_steps=4000, num_env_runners=0
+        algo="mappo",
+        env=TASK,
+        seed=0,
+        eval_every_steps=4000,
+        options=TrialOptions(num_env_runners=0),
     )
     algo = config.build_algo()
     try:
@@ -74,7 +79,11 @@ def test_sweep_hook_evaluates_the_final_policy_at_the_budget(ray_start):
 
 def test_evaluation_episodes_is_zero_before_any_evaluation(ray_start):
     algo = build_config(
-        algo="mappo", env=TASK, seed=0, eval_every_steps=None, num_env_runners=0
+        algo="mappo",
+        env=TASK,
+        seed=0,
+        eval_every_steps=None,
+        options=TrialOptions(num_env_runners=0),
     ).build_algo()
     try:
         assert evaluation_episodes(algo) == 0.0

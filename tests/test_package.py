@@ -3,6 +3,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import rsp_rllib
 
 
@@ -124,3 +126,32 @@ def test_report_modules_load_neither_torch_nor_ray():
         "assert not heavy, heavy"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_validate_builds_the_env_once(monkeypatch):
+    """validate() checks agent ids against the env once; later calls (RLlib
+    validates on every build and copy) build no env, until the env changes."""
+    from rsp_rllib import MAPPOConfig, QMIXConfig
+    from rsp_rllib.algorithms import marl_config
+
+    built = []
+    real = marl_config.resolve_agent_ids
+
+    def counting(config):
+        built.append(config.env_config.get("env"))
+        return real(config)
+
+    monkeypatch.setattr(marl_config, "resolve_agent_ids", counting)
+    for cls in (MAPPOConfig, QMIXConfig):
+        built.clear()
+        config = cls().task("builtin/same_action")
+        config.validate()
+        config.validate()
+        config.copy().validate()
+        assert built == ["builtin/same_action"]
+        config.task("builtin/distinct_roles").validate()
+        assert built == ["builtin/same_action", "builtin/distinct_roles"]
+        # Ids the user gives are checked against the env (once).
+        given = cls().task("builtin/same_action").sharing(agent_ids=["agent_0"])
+        with pytest.raises(ValueError, match="do not match the env's possible"):
+            given.validate()

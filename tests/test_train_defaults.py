@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from rsp_rllib.algorithms import torch_threads
+from rsp_rllib.experiments.run_spec import TrialOptions
 from rsp_rllib.experiments.train import build_config, default_num_env_runners
 
 REPO = Path(__file__).resolve().parents[1]
@@ -31,7 +32,9 @@ def test_default_env_runners(monkeypatch, algo, cpus, expected):
     assert default_num_env_runners(config) == expected
     # A count the user gives is kept.
     assert (
-        build_config(algo=algo, env=TASK, seed=0, num_env_runners=0).num_env_runners
+        build_config(
+            algo=algo, env=TASK, seed=0, options=TrialOptions(num_env_runners=0)
+        ).num_env_runners
         == 0
     )
 

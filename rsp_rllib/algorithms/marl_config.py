@@ -8,7 +8,11 @@ from ray.rllib.algorithms.algorithm_config import NotProvided
 
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.rsp_options import RSPOptions
-from rsp_rllib.algorithms.wiring import EnvToModuleFactory, resolve_agent_ids
+from rsp_rllib.algorithms.wiring import (
+    EnvToModuleFactory,
+    prepend_pieces,
+    resolve_agent_ids,
+)
 
 
 def map_to_shared(agent_id: Any, episode: Any = None, **kwargs: Any) -> str:
@@ -26,6 +30,10 @@ class MARLConfigMixin:
 
     def _init_marl(self) -> None:
         self.agent_ids: list[Any] | None = None
+        #: The env (``_env_key``) whose ``possible_agents`` ``agent_ids`` are known
+        #: to match (read from it, or checked against it once by validate(), so
+        #: validate() does not build the env again); None: not known yet.
+        self.agent_ids_checked_for: str | None = None
         self.task_name: str | None = None
         self._task_env_config: dict[str, Any] = {}
         self._task_nonfinite: str = "raise"
@@ -76,6 +84,7 @@ class MARLConfigMixin:
         self._task_env_config = dict(env_config or {})
         self._task_nonfinite = nonfinite
         self.agent_ids = None
+        self.agent_ids_checked_for = None
         self.environment(env=RSPMultiAgentEnv, env_config=self._wrapper_config())
         return self
 
@@ -152,6 +161,7 @@ class MARLConfigMixin:
             self.agent_id_onehot = bool(agent_id_onehot)
         if agent_ids is not NotProvided:
             self.agent_ids = list(agent_ids)
+            self.agent_ids_checked_for = None
 
     def _rsp_update(self, **given: Any) -> None:
         given = {k: v for k, v in given.items() if v is not NotProvided}
@@ -167,15 +177,10 @@ class MARLConfigMixin:
         return RSPOptions.from_algorithm_config(self)
 
     def build_env_to_module_connector(self, env=None, spaces=None, device=None):
-        """RLlib's pipeline with ``AgentIndexConnector`` first (then the user's)."""
-        user = self._env_to_module_connector
-        try:
-            self._env_to_module_connector = EnvToModuleFactory(
-                self.get_agent_ids(), user
-            )
-            return super().build_env_to_module_connector(env, spaces, device)
-        finally:
-            self._env_to_module_connector = user
+        """RLlib's pipeline (the user's pieces, then RLlib's defaults) with
+        ``AgentIndexConnector`` in front."""
+        pipeline = super().build_env_to_module_connector(env, spaces, device)
+        return prepend_pieces(pipeline, EnvToModuleFactory(self.get_agent_ids())())
 
     def get_agent_ids(self) -> list[Any]:
         """Ordered agent ids: given ones, else the env's ``possible_agents``."""
@@ -183,7 +188,15 @@ class MARLConfigMixin:
             if self.env is None:
                 raise ValueError("no env set: call .task(name) or .environment(env)")
             self.agent_ids = resolve_agent_ids(self)
+            self.agent_ids_checked_for = self._env_key()
         return list(self.agent_ids)
+
+    def _env_key(self) -> str:
+        """Names the env and its config (to tell whether ``agent_ids`` came from
+        the env as it is now)."""
+        env = self.env
+        name = env if isinstance(env, str) else getattr(env, "__qualname__", repr(env))
+        return f"{getattr(env, '__module__', '')}.{name}|{self.env_config!r}"
 
     def _validate_marl(self) -> None:
         if set(self.policies) != {C.SHARED_MODULE_ID}:
@@ -192,8 +205,12 @@ class MARLConfigMixin:
                 f"{C.SHARED_MODULE_ID!r}; got policies {sorted(self.policies)}"
             )
         ids = self.get_agent_ids()
+        if self.agent_ids_checked_for == self._env_key():
+            return  # Known to match this very env: building it again proves nothing.
         env_ids = resolve_agent_ids(self)
-        if set(env_ids) != set(ids) or len(env_ids) != len(ids):
+        if set(env_ids) == set(ids) and len(env_ids) == len(ids):
+            self.agent_ids_checked_for = self._env_key()  # Checked once is enough.
+        else:
             raise ValueError(
                 f"agent_ids {ids} (n_agents={len(ids)}) do not match the env's "
                 f"possible_agents {env_ids} (n_agents={len(env_ids)})"

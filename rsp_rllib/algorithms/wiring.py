@@ -19,6 +19,14 @@ from rsp_rllib.connectors import (
 )
 
 
+def prepend_pieces(pipeline: Any, pieces: Sequence[Any]) -> Any:
+    """Puts ``pieces`` (in order) at the front of a built connector pipeline
+    (``ConnectorPipelineV2.prepend``); returns the pipeline."""
+    for piece in reversed(list(pieces)):
+        pipeline.prepend(piece)
+    return pipeline
+
+
 def _as_list(pieces: Any) -> list:
     if pieces is None:
         return []
@@ -81,10 +89,11 @@ def make_env_from_config(config: Any) -> Any:
     env = config.env
     ctx = EnvContext(config.env_config or {}, worker_index=0, num_workers=0)
     if isinstance(env, str):
-        from ray.tune.registry import ENV_CREATOR, _global_registry
+        from rsp_rllib.algorithms.rllib_private import registered_env_creator
 
-        if _global_registry.contains(ENV_CREATOR, env):
-            return _global_registry.get(ENV_CREATOR, env)(ctx)
+        creator = registered_env_creator(env)
+        if creator is not None:
+            return creator(ctx)
         raise ValueError(
             f"cannot build env {env!r} to read its agents: it is not registered with "
             "ray.tune.register_env; register it, or pass agent_ids=[...] explicitly"

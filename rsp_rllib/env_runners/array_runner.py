@@ -70,6 +70,7 @@ from ray.rllib.utils.metrics import (
 )
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms.rllib_private import user_connector_factories
 from rsp_rllib.env_runners.batched_metrics import BatchedMetricsEnvRunner
 from rsp_rllib.envs.array_envs import make_array_env
 from rsp_rllib.envs.vector import (
@@ -615,8 +616,8 @@ def _check_config(config: Any) -> None:
             "rsp_rllib.env_runners.BatchedMetricsEnvRunner) for other envs."
         )
     # MARLConfigMixin wraps the user's env-to-module factory (if any) in its own.
-    user_e2m = getattr(config, "_env_to_module_connector", None)
-    user_m2e = getattr(config, "_module_to_env_connector", None)
+    factories = user_connector_factories(config)
+    user_e2m, user_m2e = factories["env_to_module"], factories["module_to_env"]
     if user_e2m is not None or user_m2e is not None:
         raise ValueError(
             "ArrayEnvRunner builds the module input and samples the actions itself, "

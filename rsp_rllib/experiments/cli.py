@@ -6,13 +6,9 @@ import argparse
 import json
 import sys
 
-from rsp_rllib.experiments.options import (
-    int_at_least,
-    nonneg_float,
-    parse_env_config,
-    positive_int,
-)
+from rsp_rllib.experiments.options import int_at_least, nonneg_float, positive_int
 from rsp_rllib.experiments.run_folder import RunFolderError
+from rsp_rllib.experiments.run_spec import add_trial_arguments, trial_options_from_args
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,30 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="RSP preference-loss weight (RSP variants only)",
     )
-    t.add_argument(
-        "--env-config",
-        nargs="*",
-        default=[],
-        metavar="KEY=VALUE",
-        help="keyword arguments for the task's factory",
-    )
-    t.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="KEY=VALUE",
-        dest="overrides",
-        help="set AlgorithmConfig fields, e.g. --set lr=3e-4 gamma=0.95 "
-        "train_batch_size_per_learner=4000 (applied last; named in summary.json)",
-    )
-    t.add_argument(
-        "--num-env-runners",
-        type=int_at_least(0, "--num-env-runners"),
-        default=None,
-        help="remote env runners (default: 1 for QMIX variants on 2+ CPUs, whose "
-        "sampling then overlaps the updates; 0 for MAPPO)",
-    )
-    t.add_argument("--num-envs-per-env-runner", type=positive_int, default=None)
+    add_trial_arguments(t)
     t.add_argument(
         "--eval-every",
         type=int,
@@ -75,14 +48,6 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="STEPS",
         help="greedy evaluation (32 episodes) every STEPS env steps and at "
         "the end; 0 turns it off",
-    )
-    t.add_argument(
-        "--trunk",
-        choices=("mlp", "gru"),
-        default=None,
-        help="MAPPO variants: mlp = feed-forward MAPPO, gru = rMAPPO (GRU actor "
-        "and critic, Huber value loss with clipping, death masking); default gru "
-        "on smax/ and grf/ tasks, mlp elsewhere",
     )
     t.add_argument(
         "--checkpoint-every",
@@ -212,12 +177,11 @@ def main(argv: list[str] | None = None) -> int:
     try:  # Fail on bad names before Ray starts.
         get_algorithm(args.algo)
         resolve_env(args.env)
-        env_config = parse_env_config(args.env_config)
-        overrides = parse_env_config(args.overrides, "--set")
-        if overrides:  # Unknown fields named before Ray starts.
+        options = trial_options_from_args(args)
+        if options.overrides:  # Unknown fields named before Ray starts.
             from rsp_rllib.experiments.train import apply_overrides
 
-            apply_overrides(get_algorithm(args.algo).build(None), overrides)
+            apply_overrides(get_algorithm(args.algo).build(None), options.overrides)
         _check_checkpoint_args(args)
     except (
         ValueError,
@@ -243,16 +207,12 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed,
             out=args.out,
             beta=args.beta,
-            env_config=env_config,
-            num_env_runners=args.num_env_runners,
-            num_envs_per_env_runner=args.num_envs_per_env_runner,
+            options=options,
             eval_every_steps=args.eval_every or None,
-            trunk=args.trunk,
             verbose=not args.quiet,
             checkpoint_every=args.checkpoint_every,
             resume=args.resume,
             overwrite=args.overwrite,
-            overrides=overrides,
         )
     except IncompatibleCheckpointError as e:
         print(f"rsp-rllib: error: --resume: {e}", file=sys.stderr)

@@ -22,6 +22,7 @@ from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import get_algorithm
 from rsp_rllib.experiments import run_folder
 from rsp_rllib.experiments.files import atomic_write_bytes, atomic_write_parquet
+from rsp_rllib.experiments.run_spec import TrialOptions
 
 
 def _num(x: Any) -> float | None:
@@ -217,53 +218,50 @@ def build_config(
     env: str,
     seed: int,
     beta: float | None = None,
-    env_config: dict[str, Any] | None = None,
-    num_env_runners: int | None = None,
-    num_envs_per_env_runner: int | None = None,
+    options: TrialOptions | None = None,
     eval_every_steps: int | None = 20_000,
-    trunk: str | None = None,
-    overrides: dict[str, Any] | None = None,
 ) -> Any:
     """The config of one run, as ``rsp-rllib train`` and the sweeps build it.
-
-    ``overrides`` (``rsp-rllib train --set KEY=VALUE``) sets fields of the
-    AlgorithmConfig (``lr``, ``gamma``, ``train_batch_size_per_learner``, ...) last;
-    a key that is not a field raises ValueError naming it.
 
     Args:
         algo: Algorithm name (``rsp-rllib list-algos``).
         env: Task name or ``package.module:factory``.
         seed: Seed.
         beta: Preference-loss weight (RSP variants only; None = the default).
-        env_config: Keyword arguments of the task's factory.
-        num_env_runners: Remote env runners (0 = sample in the algorithm's process;
-            None = ``default_num_env_runners``).
-        num_envs_per_env_runner: Vectorized envs per runner (None = the default).
+        options: The trial's options (:class:`TrialOptions`: env_config, ``--set``
+            overrides of AlgorithmConfig fields, applied last, MAPPO's trunk, env
+            runners, envs per runner, learner GPUs); None = the defaults.
         eval_every_steps: Greedy evaluation interval in env steps (None = off).
-        trunk: MAPPO variants: "mlp" (feed-forward MAPPO) or "gru" (rMAPPO:
-            ``MAPPOConfig.recurrent()``); None = ``default_mappo_trunk(env)``.
 
     Returns:
         The ``AlgorithmConfig`` (not built).
+
+    Raises:
+        ValueError: An option that does not apply to ``algo``, or an override
+            that is no field of its config, named.
     """
+    o = options if options is not None else TrialOptions()
     variant = get_algorithm(algo)
     if beta is not None and not variant.uses_beta:
         raise ValueError(f"--beta applies to RSP variants only, not {algo!r}")
-    config = variant.build(beta).task(env, env_config).debugging(seed=seed)
-    if trunk is not None and not hasattr(config, "recurrent"):
+    config = variant.build(beta).task(env, o.env_config).debugging(seed=seed)
+    if o.trunk is not None and not hasattr(config, "recurrent"):
         raise ValueError(f"--trunk applies to MAPPO variants only, not {algo!r}")
-    if hasattr(config, "recurrent") and (trunk or default_mappo_trunk(env)) == "gru":
+    if hasattr(config, "recurrent") and (o.trunk or default_mappo_trunk(env)) == "gru":
         config.recurrent()
+    num_env_runners = o.num_env_runners
     if num_env_runners is None:
         num_env_runners = default_num_env_runners(config)
     config.env_runners(num_env_runners=num_env_runners)
     config.tune_process = True  # The harness owns its process.
-    if num_envs_per_env_runner is not None:
-        config.env_runners(num_envs_per_env_runner=num_envs_per_env_runner)
+    if o.num_envs_per_env_runner is not None:
+        config.env_runners(num_envs_per_env_runner=o.num_envs_per_env_runner)
+    if o.gpus_per_learner:
+        config.learners(num_gpus_per_learner=o.gpus_per_learner)
     if eval_every_steps is not None:
         configure_evaluation(config, eval_every_steps)
-    if overrides:
-        apply_overrides(config, overrides)
+    if o.overrides:
+        apply_overrides(config, o.overrides)
     return config
 
 
@@ -289,16 +287,12 @@ def run_training(
     seed: int,
     out: str | os.PathLike | None,
     beta: float | None = None,
-    env_config: dict[str, Any] | None = None,
-    num_env_runners: int | None = None,
-    num_envs_per_env_runner: int | None = None,
+    options: TrialOptions | None = None,
     eval_every_steps: int | None = 20_000,
-    trunk: str | None = None,
     verbose: bool = True,
     checkpoint_every: int | None = None,
     resume: bool = False,
     overwrite: bool = False,
-    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Trains ``algo`` on ``env`` for at least ``steps`` env steps.
 
@@ -330,17 +324,14 @@ def run_training(
     variant = get_algorithm(algo)
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
+    options = options if options is not None else TrialOptions()
     config = build_config(
         algo=algo,
         env=env,
         seed=seed,
         beta=beta,
-        env_config=env_config,
-        num_env_runners=num_env_runners,
-        num_envs_per_env_runner=num_envs_per_env_runner,
+        options=options,
         eval_every_steps=eval_every_steps,
-        trunk=trunk,
-        overrides=overrides,
     )
     out_dir = Path(out) if out is not None else None
     if checkpoint_every is not None and not (
@@ -357,14 +348,13 @@ def run_training(
         "algo": algo,
         "variant": variant,
         "env": env,
-        "env_config": env_config,
+        "options": options,
         "seed": seed,
         "steps": steps,
         "eval_every_steps": eval_every_steps,
         "verbose": verbose,
         "checkpoint_every": checkpoint_every,
         "resume": resume,
-        "overrides": overrides,
     }
     if out_dir is None:
         return _run(config, out_dir=None, **job)
@@ -379,7 +369,7 @@ def _run(
     algo: str,
     variant: Any,
     env: str,
-    env_config: dict[str, Any] | None,
+    options: TrialOptions,
     seed: int,
     steps: int,
     out_dir: Path | None,
@@ -387,7 +377,6 @@ def _run(
     verbose: bool,
     checkpoint_every: int | None,
     resume: bool,
-    overrides: dict[str, Any] | None,
 ) -> dict[str, Any]:
     """The body of :func:`run_training`, inside the run folder's lock."""
     import ray
@@ -396,8 +385,8 @@ def _run(
     ckpt_dir, fallback = None, None
     if resume:
         ckpt_dir, fallback = run_folder.resume_checkpoint(out_dir)
-    options = config.rsp_options
-    eff_beta = None if options is None else options.beta
+    rsp = config.rsp_options
+    eff_beta = None if rsp is None else rsp.beta
 
     if not ray.is_initialized():
         if os.environ.get("RAY_ADDRESS"):
@@ -484,7 +473,7 @@ def _run(
         "base": variant.base,
         "variant": variant.variant,
         "env": env,
-        "env_config": env_config or {},
+        "env_config": options.to_dict()["env_config"],
         "seed": seed,
         "beta": eff_beta,
         # MAPPO variants: "rMAPPO" or "feed-forward"; None for QMIX variants.
@@ -506,7 +495,9 @@ def _run(
         "num_env_runners": num_env_runners,
         "num_envs_per_env_runner": config.num_envs_per_env_runner,
         # The --set overrides of config fields (json-safe as given on the CLI).
-        "overrides": {k: _jsonable(v) for k, v in (overrides or {}).items()},
+        "overrides": options.to_dict()["overrides"],
+        # Every trial option as given (run_spec.TrialOptions; None = the default).
+        "options": options.to_dict(),
         # RSP's target and gate in the last iteration (None without a gate).
         "rsp_pref_target_mean": last.get("rsp_pref_target_mean"),
         "rsp_gate_mean": last.get("rsp_gate_mean"),
@@ -589,14 +580,6 @@ class _ProgressWriter:
     def close(self) -> None:
         if self._tb is not None:
             self._tb.close()
-
-
-def _jsonable(value: Any) -> Any:
-    try:
-        json.dumps(value)
-    except TypeError:
-        return repr(value)
-    return value
 
 
 def _rows_before(progress: Path, iteration: int) -> list[dict[str, Any]]:

@@ -16,6 +16,7 @@ from rsp_rllib import MAPPOConfig
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.mappo.mappo_learner import rmappo_value_loss
 from rsp_rllib.connectors import ActiveMaskConnector, MAPPOAdvantages
+from rsp_rllib.experiments.run_spec import TrialOptions
 
 # -- the reference: on-policy MAPPO (marlbenchmark/on-policy), transcribed --------
 
@@ -324,7 +325,12 @@ def test_the_cli_runs_rmappo_on_smax_and_grf_and_mappo_elsewhere():
     ):
         config = build_config(algo="mappo-rsp", env=env, seed=0)
         assert config.is_recurrent == recurrent, env
-    config = build_config(algo="mappo", env="builtin/same_action", seed=0, trunk="gru")
+    config = build_config(
+        algo="mappo",
+        env="builtin/same_action",
+        seed=0,
+        options=TrialOptions(trunk="gru"),
+    )
     assert config.is_recurrent
 
 

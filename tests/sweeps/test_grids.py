@@ -3,6 +3,7 @@
 import pytest
 
 from rsp_rllib.algorithms.registry import get_algorithm
+from rsp_rllib.experiments.run_spec import TrialOptions
 from rsp_rllib.experiments.sweeps import SWEEPS, SweepPlan, plan_sweep
 
 
@@ -55,6 +56,8 @@ def test_beta_sweep_grid_and_overrides():
     plan = plan_sweep("beta_sweep", smoke=True, seeds=3, budget=2000)
     assert [r.beta for r in plan.runs] == [0.0, 0.01, 0.1]
     assert plan.seeds == (0, 1, 2) and plan.budget == 2000
+    # Seeds added later as a sweep of their own: seed 2 only.
+    assert plan_sweep("beta_sweep", smoke=True, seeds=1, first_seed=2).seeds == (2,)
     plan = plan_sweep("beta_sweep", algos=["qmix-rsp"], tasks=["builtin/same_action"])
     assert {r.algo for r in plan.runs} == {"qmix-rsp"} and len(plan.runs) == 8
 
@@ -65,11 +68,16 @@ def test_beta_sweep_grid_and_overrides():
         ({"algos": ["nope"]}, "unknown algorithm 'nope'"),
         ({"tasks": ["builtin/nope"]}, "builtin/nope"),
         ({"seeds": 0}, "seeds must be an integer >= 1, got 0"),
+        ({"first_seed": -1}, "first_seed must be an integer >= 0, got -1"),
         ({"budget": -5}, "budget must be an integer >= 1, got -5"),
         ({"algos": ["mappo"], "betas": [0.1]}, "RSP variants only"),
         ({"betas": [-1.0]}, "betas must be >= 0"),
         ({"algos": ["mappo", "mappo"]}, "duplicate"),
-        ({"num_env_runners": -1}, "num_env_runners must be >= 0"),
+        (
+            {"algos": ["qmix"], "trial": TrialOptions(trunk="gru")},
+            "--trunk applies to MAPPO variants",
+        ),
+        ({"trial": TrialOptions(overrides={"nope": 1})}, r"--set: \['nope'\]"),
         ({"name": "../x"}, "sweep name must be letters"),
     ],
 )
@@ -94,6 +102,8 @@ def test_beta_sweep_needs_one_rsp_algorithm_and_one_task():
 
 def test_plan_json_round_trip():
     plan = plan_sweep(
-        "beta_sweep", smoke=True, env_config={"episode_len": 10}, gpus_per_learner=0.25
+        "beta_sweep",
+        smoke=True,
+        trial=TrialOptions(env_config={"episode_len": 10}, gpus_per_learner=0.25),
     )
     assert SweepPlan.from_json(plan.to_json()) == plan

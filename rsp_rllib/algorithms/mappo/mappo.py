@@ -19,7 +19,7 @@ from ray.rllib.utils.annotations import override
 
 from rsp_rllib.algorithms.allocator import tune_process
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
-from rsp_rllib.algorithms.wiring import LearnerFactory
+from rsp_rllib.algorithms.wiring import LearnerFactory, prepend_pieces
 from rsp_rllib.callbacks import RSPMetricsCallback
 from rsp_rllib.env_runners import ArrayEnvRunner
 from rsp_rllib.rl_modules import (
@@ -298,17 +298,15 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
     def build_learner_connector(
         self, input_observation_space, input_action_space, device=None
     ):
-        user = self._learner_connector
+        """RLlib's pipeline (the user's pieces, then RLlib's defaults) with the
+        agent index, the alive mask (death masking) and the preference target in
+        front."""
         rsp = self.rsp_options if self.sharing_mode == "rsp" else None
-        try:
-            self._learner_connector = LearnerFactory(
-                self.get_agent_ids(), rsp, user, active_mask=self.death_masking
-            )
-            return super().build_learner_connector(
-                input_observation_space, input_action_space, device
-            )
-        finally:
-            self._learner_connector = user
+        ours = LearnerFactory(self.get_agent_ids(), rsp, active_mask=self.death_masking)
+        pipeline = super().build_learner_connector(
+            input_observation_space, input_action_space, device
+        )
+        return prepend_pieces(pipeline, ours())
 
     @property
     def uses_rmappo_loss(self) -> bool:

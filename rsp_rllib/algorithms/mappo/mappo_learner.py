@@ -27,6 +27,7 @@ from rsp_rllib.algorithms.divergence import (
     check_finite_gradients,
     check_finite_loss,
 )
+from rsp_rllib.algorithms.rllib_private import learner_connector
 from rsp_rllib.algorithms.rsp_core import preference_loss
 from rsp_rllib.algorithms.rsp_options import RSPOptions
 from rsp_rllib.connectors.mappo_advantages import MAPPOAdvantages
@@ -106,14 +107,13 @@ class RSPPPOTorchLearner(PPOTorchLearner):
     @override(PPOTorchLearner)
     def build(self) -> None:
         super().build()
-        if getattr(self.config, "uses_rmappo_loss", False) and (
-            self._learner_connector is not None
-        ):
+        pipeline = learner_connector(self)
+        if getattr(self.config, "uses_rmappo_loss", False) and pipeline is not None:
             # rMAPPO's loss needs the critic's outputs at sampling time, and its
             # advantage statistics leave dead agents out: PPOLearner.build() just
             # appended RLlib's GAE piece; this one computes the same and more.
-            self._learner_connector.remove(GeneralAdvantageEstimation)
-            self._learner_connector.append(
+            pipeline.remove(GeneralAdvantageEstimation)
+            pipeline.append(
                 MAPPOAdvantages(gamma=self.config.gamma, lambda_=self.config.lambda_)
             )
         # The learner owns RSP's preference target (one core, rsp_core): its
@@ -121,17 +121,18 @@ class RSPPPOTorchLearner(PPOTorchLearner):
         core = rsp_core.preference_target_from_config(self.config)
         if core is None:
             return
-        for piece in getattr(self._learner_connector, "connectors", []):
+        for piece in getattr(pipeline, "connectors", []):
             if isinstance(piece, PreferenceTargetConnector):
                 piece.core = core
 
     @override(PPOTorchLearner)
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
         state = super().get_state(components, not_components=not_components, **kwargs)
-        if self._learner_connector is not None and self._check_component(
+        pipeline = learner_connector(self)
+        if pipeline is not None and self._check_component(
             LEARNER_CONNECTOR_STATE_KEY, components, not_components
         ):
-            state[LEARNER_CONNECTOR_STATE_KEY] = self._learner_connector.get_state()
+            state[LEARNER_CONNECTOR_STATE_KEY] = pipeline.get_state()
         return state
 
     @override(PPOTorchLearner)
@@ -141,13 +142,14 @@ class RSPPPOTorchLearner(PPOTorchLearner):
             {k: v for k, v in state.items() if k != LEARNER_CONNECTOR_STATE_KEY}
         )
         if own is not None:
-            if self._learner_connector is None:
+            pipeline = learner_connector(self)
+            if pipeline is None:
                 raise ValueError(
                     "checkpoint holds learner-connector state but this learner has "
                     "no learner connector: restore into an algorithm built with the "
                     "checkpoint's config"
                 )
-            self._learner_connector.set_state(own)
+            pipeline.set_state(own)
 
     @override(PPOTorchLearner)
     def configure_optimizers_for_module(self, module_id: ModuleID, config=None):

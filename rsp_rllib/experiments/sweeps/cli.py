@@ -14,12 +14,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rsp_rllib.experiments.options import (
-    nonneg_float,
-    nonneg_int,
-    parse_env_config,
-    positive_int,
-)
+from rsp_rllib.experiments.options import nonneg_float, nonneg_int, positive_int
+from rsp_rllib.experiments.run_spec import add_trial_arguments, trial_options_from_args
 from rsp_rllib.experiments.sweeps.grids import NAME_RE, SWEEPS, SweepPlan, plan_sweep
 from rsp_rllib.experiments.sweeps.storage import absolute, join
 
@@ -28,7 +24,8 @@ DEFAULT_STORAGE = "~/ray_results"
 #: The results dataset's folder under the storage path (unless --results).
 RESULTS_DIRNAME = "rsp_results"
 
-#: Plan fields that define the grid (compared on --resume).
+#: Plan fields that define the grid (compared on --resume), besides every trial
+#: option (``SweepPlan.trial``).
 _GRID_FIELDS = (
     "sweep",
     "runs",
@@ -37,10 +34,6 @@ _GRID_FIELDS = (
     "budget",
     "eval_every",
     "checkpoint_every",
-    "env_config",
-    "num_env_runners",
-    "num_envs_per_env_runner",
-    "gpus_per_learner",
 )
 
 
@@ -69,6 +62,14 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", nargs="+", default=None, help="task names")
     p.add_argument("--seeds", type=positive_int, default=None, help="number of seeds")
     p.add_argument(
+        "--first-seed",
+        type=nonneg_int,
+        default=0,
+        metavar="SEED",
+        help="seeds run SEED .. SEED + seeds - 1 (adds seeds to an earlier sweep "
+        "as a sweep of its own name)",
+    )
+    p.add_argument(
         "--betas",
         nargs="+",
         type=nonneg_float("--betas"),
@@ -92,26 +93,8 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
         metavar="ITERS",
         help="checkpoint every ITERS iterations (and at the end)",
     )
-    p.add_argument(
-        "--env-config",
-        nargs="*",
-        default=[],
-        metavar="KEY=VALUE",
-        help="keyword arguments for every task's factory",
-    )
-    p.add_argument(
-        "--num-env-runners",
-        type=nonneg_int,
-        default=0,
-        help="remote env runners per trial (each one more CPU)",
-    )
-    p.add_argument("--num-envs-per-env-runner", type=positive_int, default=None)
-    p.add_argument(
-        "--gpus-per-learner",
-        type=nonneg_float("--gpus-per-learner"),
-        default=0.0,
-        help="GPUs of each trial's learner (fractions pack several trials per GPU)",
-    )
+    # Trials share the node's cores: no remote env runner unless asked for.
+    add_trial_arguments(p, defaults={"num_env_runners": 0})
     p.add_argument(
         "--storage",
         default=DEFAULT_STORAGE,
@@ -175,20 +158,22 @@ def _plan(sweep: str, args: argparse.Namespace) -> SweepPlan:
         algos=args.algos,
         tasks=args.tasks,
         seeds=args.seeds,
+        first_seed=args.first_seed,
         betas=args.betas,
         budget=args.budget,
         eval_every=args.eval_every,
         checkpoint_every=args.checkpoint_every,
-        env_config=parse_env_config(args.env_config),
-        num_env_runners=args.num_env_runners,
-        num_envs_per_env_runner=args.num_envs_per_env_runner,
-        gpus_per_learner=args.gpus_per_learner,
+        trial=trial_options_from_args(args),
     )
 
 
 def _check_same_grid(saved: SweepPlan, given: SweepPlan) -> None:
-    a, b = dataclasses.asdict(saved), dataclasses.asdict(given)
-    diff = {k: (a[k], b[k]) for k in _GRID_FIELDS if a[k] != b[k]}
+    def fields(plan: SweepPlan) -> dict[str, Any]:
+        d = dataclasses.asdict(plan)
+        return {**{k: d[k] for k in _GRID_FIELDS}, **plan.trial.to_dict()}
+
+    a, b = fields(saved), fields(given)
+    diff = {k: (a[k], b[k]) for k in a if a[k] != b[k]}
     if diff:
         lines = "; ".join(
             f"{k}: saved {v[0]!r}, given {v[1]!r}" for k, v in diff.items()

@@ -20,7 +20,8 @@ import dataclasses
 import json
 import re
 from collections.abc import Sequence
-from typing import Any
+
+from rsp_rllib.experiments.run_spec import TrialOptions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,14 +189,12 @@ class SweepPlan:
         smoke: Whether the smoke size was used.
         runs: The runs, in order.
         tasks: Task names.
-        seeds: Seeds (0 .. n - 1).
+        seeds: Seeds (``first_seed`` .. ``first_seed + n - 1``).
         budget: Env steps per trial.
         eval_every: Env steps between greedy evaluations.
         checkpoint_every: Iterations between checkpoints.
-        env_config: Keyword arguments for every task's factory.
-        num_env_runners: Remote env runners per trial.
-        num_envs_per_env_runner: Vectorized envs per runner (None = default).
-        gpus_per_learner: GPUs of each trial's learner (0 = CPU).
+        trial: Every trial's options (env_config, overrides, trunk, env runners,
+            envs per runner, learner GPUs: ``run_spec.TrialOptions``).
     """
 
     sweep: str
@@ -207,10 +206,7 @@ class SweepPlan:
     budget: int
     eval_every: int
     checkpoint_every: int
-    env_config: dict[str, Any] = dataclasses.field(default_factory=dict)
-    num_env_runners: int = 0
-    num_envs_per_env_runner: int | None = None
-    gpus_per_learner: float = 0.0
+    trial: TrialOptions = dataclasses.field(default_factory=TrialOptions)
 
     @property
     def num_trials(self) -> int:
@@ -229,16 +225,33 @@ class SweepPlan:
 
     def to_json(self) -> str:
         """JSON of the plan (saved next to the Tune experiments for --resume)."""
-        return json.dumps(dataclasses.asdict(self), indent=2)
+        d = dataclasses.asdict(self)
+        d["trial"] = self.trial.to_dict()
+        return json.dumps(d, indent=2)
 
     @classmethod
     def from_json(cls, text: str) -> SweepPlan:
-        """Inverse of :meth:`to_json`."""
+        """Inverse of :meth:`to_json` (also reads the plans of sweeps started
+        before the trial options had a field of their own)."""
         d = json.loads(text)
         d["runs"] = tuple(Run(**r) for r in d["runs"])
         d["tasks"] = tuple(d["tasks"])
         d["seeds"] = tuple(d["seeds"])
+        trial = d.pop("trial", {})
+        for old in _FLAT_TRIAL_FIELDS:
+            if old in d:
+                trial[old] = d.pop(old)
+        d["trial"] = TrialOptions.from_dict(trial)
         return cls(**d)
+
+
+#: Trial options that older plans saved as top-level fields.
+_FLAT_TRIAL_FIELDS = (
+    "env_config",
+    "num_env_runners",
+    "num_envs_per_env_runner",
+    "gpus_per_learner",
+)
 
 
 #: Allowed sweep names (a folder and a partition value).
@@ -257,14 +270,12 @@ def plan_sweep(
     algos: Sequence[str] | None = None,
     tasks: Sequence[str] | None = None,
     seeds: int | None = None,
+    first_seed: int = 0,
     betas: Sequence[float] | None = None,
     budget: int | None = None,
     eval_every: int | None = None,
     checkpoint_every: int | None = None,
-    env_config: dict[str, Any] | None = None,
-    num_env_runners: int = 0,
-    num_envs_per_env_runner: int | None = None,
-    gpus_per_learner: float = 0.0,
+    trial: TrialOptions | None = None,
 ) -> SweepPlan:
     """Sizes the named sweep; any given argument overrides the definition's.
 
@@ -296,10 +307,8 @@ def plan_sweep(
     ):
         if not isinstance(value, int) or value < 1:
             raise ValueError(f"{label} must be an integer >= 1, got {value!r}")
-    if num_env_runners < 0:
-        raise ValueError(f"num_env_runners must be >= 0, got {num_env_runners}")
-    if gpus_per_learner < 0:
-        raise ValueError(f"gpus_per_learner must be >= 0, got {gpus_per_learner}")
+    if not isinstance(first_seed, int) or first_seed < 0:
+        raise ValueError(f"first_seed must be an integer >= 0, got {first_seed!r}")
     if not algos:
         raise ValueError("a sweep needs at least one algorithm")
     if not tasks:
@@ -307,6 +316,16 @@ def plan_sweep(
     if len(set(algos)) != len(algos) or len(set(tasks)) != len(tasks):
         raise ValueError(f"duplicate algorithms {algos} or tasks {tasks}")
     variants = [get_algorithm(a) for a in algos]  # Unknown names raise here.
+    trial = trial if trial is not None else TrialOptions(num_env_runners=0)
+    if trial.trunk is not None and not any(v.base == "mappo" for v in variants):
+        raise ValueError(
+            f"--trunk applies to MAPPO variants only; none of {list(algos)} is one"
+        )
+    if trial.overrides:  # Fields unknown to an algorithm's config named now.
+        from rsp_rllib.experiments.train import apply_overrides
+
+        for v in variants:
+            apply_overrides(v.build(None), trial.overrides)
     for t in tasks:
         resolve_env(t)
     if betas is not None:
@@ -340,12 +359,9 @@ def plan_sweep(
         smoke=smoke,
         runs=tuple(runs),
         tasks=tasks,
-        seeds=tuple(range(n_seeds)),
+        seeds=tuple(range(first_seed, first_seed + n_seeds)),
         budget=budget,
         eval_every=eval_every,
         checkpoint_every=ckpt,
-        env_config=dict(env_config or {}),
-        num_env_runners=num_env_runners,
-        num_envs_per_env_runner=num_envs_per_env_runner,
-        gpus_per_learner=float(gpus_per_learner),
+        trial=trial,
     )

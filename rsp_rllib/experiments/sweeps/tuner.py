@@ -146,19 +146,21 @@ def _point(run: str, task: str) -> str:
 
 
 def trial_config(plan: SweepPlan, run: Run, task: str, seed: int = 0) -> Any:
-    """The AlgorithmConfig of one trial (``rsp-rllib train``'s, + final eval)."""
+    """The AlgorithmConfig of one trial (``rsp-rllib train``'s, + final eval);
+    ``--trunk`` applies to the sweep's MAPPO variants."""
+    from rsp_rllib.algorithms.registry import get_algorithm
+
+    options = plan.trial
+    if options.trunk is not None and get_algorithm(run.algo).base != "mappo":
+        options = dataclasses.replace(options, trunk=None)
     config = build_config(
         algo=run.algo,
         env=task,
         seed=seed,
         beta=run.beta,
-        env_config=plan.env_config,
-        num_env_runners=plan.num_env_runners,
-        num_envs_per_env_runner=plan.num_envs_per_env_runner,
+        options=options,
         eval_every_steps=plan.eval_every,
     )
-    if plan.gpus_per_learner:
-        config.learners(num_gpus_per_learner=plan.gpus_per_learner)
     return config.callbacks(on_train_result=TrialResultHook(plan.budget))
 
 
