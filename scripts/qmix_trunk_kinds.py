@@ -27,7 +27,8 @@ import pandas as pd
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import get_algorithm
 from rsp_rllib.experiments.files import atomic_write_bytes
-from rsp_rllib.experiments.train import EVAL_EPISODES, configure_evaluation
+from rsp_rllib.experiments.iteration import EVAL_EPISODES
+from rsp_rllib.experiments.train import configure_evaluation
 
 #: name -> (registered algorithm, RSP options, remote env runners[, QMIX
 #: training() options]).

@@ -11,19 +11,16 @@ import math
 
 import pandas as pd
 
-from rsp_rllib.experiments.run_spec import TrialOptions
-from rsp_rllib.experiments.sweeps.tuner import (
+from rsp_rllib.experiments.iteration import (
+    EVAL_EPISODES,
     EVAL_FRESH_KEY,
     PROGRESS_KEY,
     TrialResultHook,
-)
-from rsp_rllib.experiments.train import (
-    EVAL_EPISODES,
-    build_config,
     evaluation_episodes,
     flatten_result,
-    run_training,
 )
+from rsp_rllib.experiments.run_spec import TrialOptions
+from rsp_rllib.experiments.train import build_config, run_training
 
 TASK = "builtin/same_action"
 
@@ -38,6 +35,40 @@ def test_progress_rows_carry_only_their_own_evaluation(ray_start, tmp_path):
     assert df["env_steps"].tolist() == [2000, 4000, 6000, 8000]
     assert df["eval_num_episodes"].isna().tolist() == [True, False, True, False]
     assert summary["eval_return_mean"] == df["eval_episode_return_mean"].iloc[-1]
+
+
+def test_a_resumed_run_does_not_take_a_repeat_for_an_evaluation(ray_start, tmp_path):
+    # Evaluation every 2nd iteration (2000 env steps each). The first run stops
+    # at 4000 right after an evaluation; the resumed run's first iteration (6000)
+    # repeats it in RLlib's result and must be left out.
+    kw = dict(algo="mappo", env=TASK, seed=0, out=tmp_path, eval_every_steps=4000,
+              verbose=False, checkpoint_every=1,
+              options=TrialOptions(num_env_runners=0))  # fmt: skip
+    run_training(steps=4000, **kw)
+    summary = run_training(steps=8000, resume=True, **kw)
+    df = pd.read_parquet(tmp_path / "progress.parquet")
+    assert df["env_steps"].tolist() == [2000, 4000, 6000, 8000]
+    assert df["eval_num_episodes"].isna().tolist() == [True, False, True, False]
+    assert summary["eval_return_mean"] == df["eval_episode_return_mean"].iloc[-1]
+
+
+def test_train_and_sweeps_share_the_end_of_iteration_rule():
+    from rsp_rllib.experiments.sweeps.grids import plan_sweep
+    from rsp_rllib.experiments.sweeps.tuner import trial_config
+
+    plan = plan_sweep("paper_grid", smoke=True, algos=["mappo"], tasks=[TASK])
+    trial = trial_config(plan, plan.runs[0], TASK)
+    single = build_config(algo="mappo", env=TASK, seed=0, budget=plan.budget,
+                          eval_every_steps=plan.eval_every,
+                          options=plan.trial)  # fmt: skip
+    hook = TrialResultHook(plan.budget)
+    for config in (trial, single):
+        assert config.callbacks_on_train_result == hook
+        assert config.callbacks_on_algorithm_init == TrialResultHook.sync
+        assert config.callbacks_on_checkpoint_loaded == TrialResultHook.sync
+    assert (
+        build_config(algo="mappo", env=TASK, seed=0).callbacks_on_train_result is None
+    )
 
 
 def test_sweep_hook_evaluates_the_final_policy_at_the_budget(ray_start):

@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from rsp_rllib import constants as C
-from rsp_rllib.experiments.train import atomic_write_bytes, atomic_write_parquet
+from rsp_rllib.experiments.files import atomic_write_bytes, atomic_write_parquet
 
 #: Task family -> module exposing ``simulator_steps_per_second(scenario, seconds,
 #: seed)``.

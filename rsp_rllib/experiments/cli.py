@@ -5,10 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
 from rsp_rllib.experiments.options import int_at_least, nonneg_float, positive_int
 from rsp_rllib.experiments.run_folder import RunFolderError
-from rsp_rllib.experiments.run_spec import add_trial_arguments, trial_options_from_args
+from rsp_rllib.experiments.run_spec import (
+    TrialOptions,
+    add_trial_arguments,
+    trial_options_from_args,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -123,74 +128,82 @@ def _check_checkpoint_args(args: argparse.Namespace) -> None:
             run_folder.resume_checkpoint(out)
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.command == "list-tasks":
-        from rsp_rllib.envs import list_tasks
+def _list_tasks(args: argparse.Namespace) -> int:
+    from rsp_rllib.envs import list_tasks
 
-        rows = [
-            (
-                s.name,
-                str(s.n_agents),
-                "yes" if s.has_state else "no",
-                "yes" if s.has_win else "no",
-                s.extra or "-",
-                s.description,
-            )
-            for s in list_tasks()
-        ]
-        header = ("task", "agents", "state", "win", "extra", "description")
-        widths = [max(len(r[i]) for r in [header, *rows]) for i in range(5)]
-        for r in [header, *rows]:
-            print(
-                "  ".join(c.ljust(w) for c, w in zip(r[:5], widths, strict=True))
-                + "  "
-                + r[5]
-            )
-        return 0
-    if args.command == "list-algos":
-        from rsp_rllib.algorithms.registry import ALGORITHMS
+    rows = [
+        (
+            s.name,
+            str(s.n_agents),
+            "yes" if s.has_state else "no",
+            "yes" if s.has_win else "no",
+            s.extra or "-",
+            s.description,
+        )
+        for s in list_tasks()
+    ]
+    header = ("task", "agents", "state", "win", "extra", "description")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(5)]
+    for r in [header, *rows]:
+        cells = "  ".join(c.ljust(w) for c, w in zip(r[:5], widths, strict=True))
+        print(f"{cells}  {r[5]}")
+    return 0
 
-        width = max(map(len, ALGORITHMS))
-        for name, v in ALGORITHMS.items():
-            print(f"{name.ljust(width)}  {v.description}")
-        return 0
 
-    if args.command == "sweep":
-        from rsp_rllib.experiments.sweeps.cli import run_from_args
+def _list_algos(args: argparse.Namespace) -> int:
+    from rsp_rllib.algorithms.registry import ALGORITHMS
 
-        return run_from_args(args.sweep, args)
-    if args.command == "report":
-        from rsp_rllib.experiments.report.sweep_report import main_report
+    width = max(map(len, ALGORITHMS))
+    for name, v in ALGORITHMS.items():
+        print(f"{name.ljust(width)}  {v.description}")
+    return 0
 
-        return main_report(args.results, args.out)
 
+def _sweep(args: argparse.Namespace) -> int:
+    from rsp_rllib.experiments.sweeps.cli import run_from_args
+
+    return run_from_args(args.sweep, args)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from rsp_rllib.experiments.report.sweep_report import main_report
+
+    return main_report(args.results, args.out)
+
+
+def _error(message: Any) -> int:
+    print(f"rsp-rllib: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _train_options(args: argparse.Namespace) -> TrialOptions:
+    """The run's options, every name checked before Ray starts."""
     from rsp_rllib.algorithms.registry import get_algorithm
     from rsp_rllib.envs import resolve_env
 
     if args.eval_every < 0:
-        print(
-            f"rsp-rllib: error: --eval-every must be >= 0, got {args.eval_every}",
-            file=sys.stderr,
-        )
-        return 2
-    try:  # Fail on bad names before Ray starts.
-        get_algorithm(args.algo)
-        resolve_env(args.env)
-        options = trial_options_from_args(args)
-        if options.overrides:  # Unknown fields named before Ray starts.
-            from rsp_rllib.experiments.train import apply_overrides
+        raise ValueError(f"--eval-every must be >= 0, got {args.eval_every}")
+    get_algorithm(args.algo)
+    resolve_env(args.env)
+    options = trial_options_from_args(args)
+    if options.overrides:  # Unknown fields named before Ray starts.
+        from rsp_rllib.experiments.train import apply_overrides
 
-            apply_overrides(get_algorithm(args.algo).build(None), options.overrides)
-        _check_checkpoint_args(args)
+        apply_overrides(get_algorithm(args.algo).build(None), options.overrides)
+    _check_checkpoint_args(args)
+    return options
+
+
+def _train(args: argparse.Namespace) -> int:
+    try:
+        options = _train_options(args)
     except (
         ValueError,
         FileNotFoundError,
         argparse.ArgumentTypeError,
         RunFolderError,
     ) as e:
-        print(f"rsp-rllib: error: {e}", file=sys.stderr)
-        return 2
+        return _error(e)
 
     import ray
     import torch
@@ -215,16 +228,29 @@ def main(argv: list[str] | None = None) -> int:
             overwrite=args.overwrite,
         )
     except IncompatibleCheckpointError as e:
-        print(f"rsp-rllib: error: --resume: {e}", file=sys.stderr)
-        return 2
+        return _error(f"--resume: {e}")
     except RunFolderError as e:
-        print(f"rsp-rllib: error: {e}", file=sys.stderr)
-        return 2
+        return _error(e)
     finally:
         if ray.is_initialized():
             ray.shutdown()
     print(json.dumps(summary, indent=2))
     return 0
+
+
+#: Subcommand -> its function.
+_COMMANDS = {
+    "list-tasks": _list_tasks,
+    "list-algos": _list_algos,
+    "sweep": _sweep,
+    "report": _report,
+    "train": _train,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return _COMMANDS[args.command](args)
 
 
 if __name__ == "__main__":  # pragma: no cover

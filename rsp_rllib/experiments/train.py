@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -12,122 +13,18 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
-from ray.rllib.utils.metrics import (
-    ENV_RUNNER_RESULTS,
-    EVALUATION_RESULTS,
-    NUM_EPISODES_LIFETIME,
-)
 
-from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import get_algorithm
 from rsp_rllib.experiments import run_folder
 from rsp_rllib.experiments.files import atomic_write_bytes, atomic_write_parquet
+from rsp_rllib.experiments.iteration import (
+    EVAL_EPISODES,
+    EVAL_FRESH_KEY,
+    TrialResultHook,
+    flatten_result,
+    progress_line,
+)
 from rsp_rllib.experiments.run_spec import TrialOptions
-
-
-def _num(x: Any) -> float | None:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
-#: Greedy test episodes per evaluation (the paper's protocol).
-EVAL_EPISODES = 32
-
-
-def evaluation_episodes(algorithm: Any) -> float:
-    """Greedy-evaluation episodes ``algorithm`` has played in all (0 before any).
-
-    RLlib's results repeat the last evaluation's metrics in every later iteration
-    (its metrics logger keeps them), and the ``num_episodes_lifetime`` they report
-    is not the running total; this count from the logger is. An iteration
-    evaluated iff the count grew over it.
-    """
-    key = (EVALUATION_RESULTS, ENV_RUNNER_RESULTS, NUM_EPISODES_LIFETIME)
-    try:
-        return float(algorithm.metrics.peek(key))
-    except KeyError:  # No evaluation yet (peek's default does not cover parents).
-        return 0.0
-
-
-def eval_metrics(
-    result: dict[str, Any], *, fresh: bool = True
-) -> dict[str, float | None]:
-    """Greedy-evaluation metrics of a result (all None if it has no evaluation).
-
-    Args:
-        result: ``algo.train()``'s result, or ``{"evaluation": algo.evaluate()}``.
-        fresh: False when this iteration did not evaluate (see
-            ``evaluation_episodes``): the repeated metrics are dropped.
-    """
-    er = ((result.get("evaluation") or {}).get("env_runners") or {}) if fresh else {}
-    return {
-        "eval_episode_return_mean": _num(er.get(C.TEAM_RETURN_MEAN)),
-        "eval_rsa_mean": _num(er.get(C.RSA_EPISODE_MEAN)),
-        "eval_win_rate": _num(er.get(C.WIN_RATE)),
-        "eval_num_episodes": _num(er.get("num_episodes")),
-    }
-
-
-def flatten_result(
-    result: dict[str, Any], *, eval_fresh: bool = True
-) -> dict[str, float | None]:
-    """The per-iteration metrics this project reports, from ``algo.train()``.
-
-    ``eval_fresh=False`` drops the evaluation metrics RLlib repeats from an earlier
-    iteration (``eval_metrics``).
-    """
-    er = result.get("env_runners", {})
-    row: dict[str, float | None] = {
-        "env_steps": _num(result.get("num_env_steps_sampled_lifetime")),
-        "episode_return_mean": _num(er.get(C.TEAM_RETURN_MEAN)),
-        "rllib_episode_return_mean": _num(er.get("episode_return_mean")),
-        "episode_len_mean": _num(er.get(C.EPISODE_LEN_MEAN)),
-        "rsa_mean": _num(er.get(C.RSA_EPISODE_MEAN)),
-        "rsa_step_mean": _num(er.get(C.RSA_STEP_MEAN)),
-        "obs_similarity_mean": _num(er.get(C.OBS_SIM_MEAN)),
-        "win_rate": _num(er.get(C.WIN_RATE)),
-        "num_episodes": _num(er.get("num_episodes")),
-        **eval_metrics(result, fresh=eval_fresh),
-    }
-    stats = (result.get("learners") or {}).get(C.SHARED_MODULE_ID)
-    if isinstance(stats, dict):  # The agent module (QMIX's "mixer" has no such keys).
-        for key in (
-            "policy_loss",
-            "vf_loss",
-            "entropy",
-            "vf_explained_var",
-            "loss",
-            "td_error_abs",
-            "q_taken_mean",
-            "target_mean",
-            "epsilon",
-        ):
-            if key in stats:
-                row[key] = _num(stats[key])
-        for key, value in stats.items():
-            if key.startswith("rsp/"):
-                row[key.replace("/", "_")] = _num(value)
-    return row
-
-
-def progress_line(
-    i: int, row: dict[str, Any], total_steps: int, sps: float, eta_s: float
-) -> str:
-    def f(key: str, fmt: str = "{:.3f}") -> str:
-        v = row.get(key)
-        return "-" if v is None else fmt.format(v)
-
-    return (
-        f"iter {i:4d} | steps {int(row['env_steps'] or 0):>8d}/{total_steps} | "
-        f"{sps:7.0f} steps/s | return {f('episode_return_mean', '{:.2f}')} | "
-        f"win {f('win_rate', '{:.2f}')} | RSA {f('rsa_mean')} | "
-        f"os {f('obs_similarity_mean', '{:.4f}')} | g {f('rsp_gate_mean')} | "
-        f"T {f('rsp_pref_target_mean')} | "
-        f"ETA {eta_s:5.0f}s"
-    )
 
 
 def global_state_source(config: Any) -> str | None:
@@ -220,6 +117,7 @@ def build_config(
     beta: float | None = None,
     options: TrialOptions | None = None,
     eval_every_steps: int | None = 20_000,
+    budget: int | None = None,
 ) -> Any:
     """The config of one run, as ``rsp-rllib train`` and the sweeps build it.
 
@@ -232,6 +130,10 @@ def build_config(
             overrides of AlgorithmConfig fields, applied last, MAPPO's trunk, env
             runners, envs per runner, learner GPUs); None = the defaults.
         eval_every_steps: Greedy evaluation interval in env steps (None = off).
+        budget: The run's env steps: attaches the end-of-iteration rule of every
+            run (:class:`rsp_rllib.experiments.iteration.TrialResultHook`:
+            evaluation freshness, the final policy's evaluation at the budget).
+            None leaves it off (a config for hand use).
 
     Returns:
         The ``AlgorithmConfig`` (not built).
@@ -260,6 +162,8 @@ def build_config(
         config.learners(num_gpus_per_learner=o.gpus_per_learner)
     if eval_every_steps is not None:
         configure_evaluation(config, eval_every_steps)
+    if budget is not None:
+        TrialResultHook(budget).attach(config)
     if o.overrides:
         apply_overrides(config, o.overrides)
     return config
@@ -299,7 +203,8 @@ def run_training(
     Every ``eval_every_steps`` env steps (and once at the end) the policy plays
     ``EVAL_EPISODES`` greedy episodes (no exploration) on a separate env runner;
     those are reported as ``eval_*`` next to the training metrics. ``None``
-    disables evaluation.
+    disables evaluation. The end-of-iteration rule (evaluation freshness, the
+    final evaluation) is the sweeps' (:mod:`rsp_rllib.experiments.iteration`).
 
     Writes ``out/progress.parquet`` (one row per iteration, rewritten atomically
     after each one, so an interrupted run keeps what it did) and
@@ -320,96 +225,98 @@ def run_training(
     is damaged. Busy folders, damaged checkpoints and failed writes (a full disk)
     raise ``run_folder.RunFolderError``.
     """
-
-    variant = get_algorithm(algo)
-    if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
-    options = options if options is not None else TrialOptions()
+    run = _Run(
+        algo=algo,
+        variant=get_algorithm(algo),
+        env=env,
+        seed=seed,
+        steps=steps,
+        options=options if options is not None else TrialOptions(),
+        out_dir=Path(out) if out is not None else None,
+        verbose=verbose,
+        checkpoint_every=checkpoint_every,
+        resume=resume,
+    )
     config = build_config(
         algo=algo,
         env=env,
         seed=seed,
         beta=beta,
-        options=options,
+        options=run.options,
         eval_every_steps=eval_every_steps,
+        budget=steps,
     )
-    out_dir = Path(out) if out is not None else None
-    if checkpoint_every is not None and not (
-        isinstance(checkpoint_every, int) and checkpoint_every >= 1
-    ):
-        raise ValueError(
-            f"checkpoint_every must be None or an int >= 1, got {checkpoint_every!r}"
-        )
-    if (checkpoint_every or resume) and out_dir is None:
-        raise ValueError(
-            "checkpoint_every / resume need out: the checkpoint lives in OUT/checkpoint"
-        )
-    job = {
-        "algo": algo,
-        "variant": variant,
-        "env": env,
-        "options": options,
-        "seed": seed,
-        "steps": steps,
-        "eval_every_steps": eval_every_steps,
-        "verbose": verbose,
-        "checkpoint_every": checkpoint_every,
-        "resume": resume,
-    }
-    if out_dir is None:
-        return _run(config, out_dir=None, **job)
-    with run_folder.run_lock(out_dir):
-        run_folder.check_start(out_dir, resume=resume, overwrite=overwrite)
-        return _run(config, out_dir=out_dir, **job)
+    if run.out_dir is None:
+        return run.execute(config)
+    with run_folder.run_lock(run.out_dir):
+        run_folder.check_start(run.out_dir, resume=resume, overwrite=overwrite)
+        return run.execute(config)
 
 
-def _run(
-    config: Any,
-    *,
-    algo: str,
-    variant: Any,
-    env: str,
-    options: TrialOptions,
-    seed: int,
-    steps: int,
-    out_dir: Path | None,
-    eval_every_steps: int | None,
-    verbose: bool,
-    checkpoint_every: int | None,
-    resume: bool,
-) -> dict[str, Any]:
-    """The body of :func:`run_training`, inside the run folder's lock."""
-    import ray
+@dataclasses.dataclass
+class _Run:
+    """One ``run_training`` call: what it runs and where its files go."""
 
-    num_env_runners = config.num_env_runners
-    ckpt_dir, fallback = None, None
-    if resume:
-        ckpt_dir, fallback = run_folder.resume_checkpoint(out_dir)
-    rsp = config.rsp_options
-    eff_beta = None if rsp is None else rsp.beta
+    algo: str
+    variant: Any
+    env: str
+    seed: int
+    steps: int
+    options: TrialOptions
+    out_dir: Path | None
+    verbose: bool
+    checkpoint_every: int | None
+    resume: bool
 
-    if not ray.is_initialized():
-        if os.environ.get("RAY_ADDRESS"):
-            ray.init()
-        else:
-            ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False)
-    if verbose:
-        source = global_state_source(config)
-        kind = ""
-        if hasattr(config, "is_recurrent"):
-            kind = " (rMAPPO)" if config.is_recurrent else " (feed-forward)"
-        print(
-            f"{algo}{kind} on {env}: {num_env_runners} remote env runner(s), "
-            f"{steps} env steps"
-            + ("" if source is None else f", global state from {source}"),
-            flush=True,
-        )
-    rows: list[dict[str, Any]] = []
-    train_time = 0.0
-    i = 0
-    if resume:
+    def __post_init__(self) -> None:
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int):
+            raise ValueError(f"steps must be an integer >= 1, got {self.steps!r}")
+        if self.steps < 1:
+            raise ValueError(f"steps must be >= 1, got {self.steps}")
+        every = self.checkpoint_every
+        if every is not None and not (isinstance(every, int) and every >= 1):
+            raise ValueError(
+                f"checkpoint_every must be None or an int >= 1, got {every!r}"
+            )
+        if (every or self.resume) and self.out_dir is None:
+            raise ValueError(
+                "checkpoint_every / resume need out: the checkpoint lives in "
+                "OUT/checkpoint"
+            )
+
+    def execute(self, config: Any) -> dict[str, Any]:
+        """Trains (inside the run folder's lock) and writes the summary."""
+        _init_ray(config.num_env_runners)
+        if self.verbose:
+            print(_start_line(self.algo, self.env, self.steps, config), flush=True)
+        algorithm, rows = self._start(config)
+        progress = None
+        if self.out_dir is not None:
+            beta = None if config.rsp_options is None else config.rsp_options.beta
+            progress = _ProgressWriter(
+                self.out_dir, self.algo, self.variant, self.env, self.seed, beta
+            )
+        try:
+            self._iterate(algorithm, rows, progress)
+        finally:
+            algorithm.stop()
+            if progress is not None:
+                progress.close()
+        summary = self._summary(config, rows)
+        if self.out_dir is not None:
+            path = self.out_dir / "summary.json"
+            with run_folder.guard_write(path):
+                atomic_write_bytes(path, json.dumps(summary, indent=2).encode())
+        return summary
+
+    def _start(self, config: Any) -> tuple[Any, list[dict[str, Any]]]:
+        """The algorithm (built, or restored from the run folder) and the progress
+        rows before its next iteration."""
+        if not self.resume:
+            return config.build_algo(), []
         from rsp_rllib.checkpoints import restore_algorithm
 
+        ckpt_dir, fallback = run_folder.resume_checkpoint(self.out_dir)
         if fallback is not None:
             print(f"resume: {fallback}", flush=True)
         try:
@@ -419,95 +326,107 @@ def _run(
                 f"resume: checkpoint {str(ckpt_dir)!r} could not be restored "
                 f"({type(err).__name__}: {err})"
             ) from err
+        # The restored evaluation count is the next iteration's baseline.
+        TrialResultHook.sync(algorithm=algorithm)
+        rows = _rows_before(self.out_dir / "progress.parquet", algorithm.iteration)
+        print(f"resumed from {ckpt_dir} at iteration {algorithm.iteration}", flush=True)
+        return algorithm, rows
+
+    def _iterate(self, algorithm: Any, rows: list[dict[str, Any]], progress) -> None:
+        """Trains until the budget, appending one row per iteration (in place)."""
         i = int(algorithm.iteration)
-        rows = _rows_before(out_dir / "progress.parquet", i)
         train_time = float(rows[-1]["time_s"]) if rows else 0.0
-        print(f"resumed from {ckpt_dir} at iteration {i}", flush=True)
-    else:
-        algorithm = config.build_algo()
-    progress = None
-    if out_dir is not None:
-        progress = _ProgressWriter(out_dir, algo, variant, env, seed, eff_beta)
-    try:
         while True:
-            evaluated = evaluation_episodes(algorithm)
             t0 = time.perf_counter()
             result = algorithm.train()
             dt = time.perf_counter() - t0
             train_time += dt
-            fresh = evaluation_episodes(algorithm) > evaluated
             row = {
                 "iteration": i,
                 "time_s": train_time,
-                **flatten_result(result, eval_fresh=fresh),
+                **flatten_result(result, eval_fresh=result[EVAL_FRESH_KEY]),
             }
             prev = rows[-1]["env_steps"] if rows else 0.0
             row["iter_env_steps_per_s"] = ((row["env_steps"] or 0) - prev) / dt
             rows.append(row)
             done = int(row["env_steps"] or 0)
-            sps = done / train_time if train_time > 0 else 0.0
-            if verbose:
-                eta = max(steps - done, 0) / sps if sps > 0 else float("nan")
-                print(progress_line(i, row, steps, sps, eta), flush=True)
+            if self.verbose:
+                sps = done / train_time if train_time > 0 else 0.0
+                eta = max(self.steps - done, 0) / sps if sps > 0 else float("nan")
+                print(progress_line(i, row, self.steps, sps, eta), flush=True)
             if progress is not None:
                 progress.write(rows)
             i += 1
-            if checkpoint_every and (done >= steps or i % checkpoint_every == 0):
-                run_folder.save_checkpoint(algorithm, out_dir)
-            if done >= steps:
-                break
-        if eval_every_steps is not None and rows[-1]["eval_num_episodes"] is None:
-            final = eval_metrics({"evaluation": algorithm.evaluate()})
-            rows[-1].update(final)
-            if progress is not None:
-                # TensorBoard already holds the row's training scalars.
-                progress.write(rows, tensorboard_keys=set(final))
-    finally:
-        algorithm.stop()
-        if progress is not None:
-            progress.close()
+            every = self.checkpoint_every
+            if every and (done >= self.steps or i % every == 0):
+                run_folder.save_checkpoint(algorithm, self.out_dir)
+            if done >= self.steps:
+                return
 
-    last = rows[-1]
-    summary = {
-        "algo": algo,
-        "base": variant.base,
-        "variant": variant.variant,
-        "env": env,
-        "env_config": options.to_dict()["env_config"],
-        "seed": seed,
-        "beta": eff_beta,
-        # MAPPO variants: "rMAPPO" or "feed-forward"; None for QMIX variants.
-        "mappo_variant": (
-            None
-            if not hasattr(config, "is_recurrent")
-            else ("rMAPPO" if config.is_recurrent else "feed-forward")
-        ),
-        "env_steps": int(last["env_steps"] or 0),
-        "iterations": len(rows),
-        "episode_return_mean": last["episode_return_mean"],
-        "rsa_mean": last["rsa_mean"],
-        "win_rate": last["win_rate"],
-        "eval_return_mean": last.get("eval_episode_return_mean"),
-        "eval_rsa_mean": last.get("eval_rsa_mean"),
-        "eval_win_rate": last.get("eval_win_rate"),
-        "env_steps_per_s": (last["env_steps"] or 0) / train_time,
-        "train_time_s": train_time,
-        "num_env_runners": num_env_runners,
-        "num_envs_per_env_runner": config.num_envs_per_env_runner,
-        # The --set overrides of config fields (json-safe as given on the CLI).
-        "overrides": options.to_dict()["overrides"],
-        # Every trial option as given (run_spec.TrialOptions; None = the default).
-        "options": options.to_dict(),
-        # RSP's target and gate in the last iteration (None without a gate).
-        "rsp_pref_target_mean": last.get("rsp_pref_target_mean"),
-        "rsp_gate_mean": last.get("rsp_gate_mean"),
-    }
-    if out_dir is not None:
-        with run_folder.guard_write(out_dir / "summary.json"):
-            atomic_write_bytes(
-                out_dir / "summary.json", json.dumps(summary, indent=2).encode()
-            )
-    return summary
+    def _summary(self, config: Any, rows: list[dict[str, Any]]) -> dict[str, Any]:
+        last = rows[-1]
+        rsp = config.rsp_options
+        options = self.options.to_dict()
+        return {
+            "algo": self.algo,
+            "base": self.variant.base,
+            "variant": self.variant.variant,
+            "env": self.env,
+            "env_config": options["env_config"],
+            "seed": self.seed,
+            "beta": None if rsp is None else rsp.beta,
+            # MAPPO variants: "rMAPPO" or "feed-forward"; None for QMIX variants.
+            "mappo_variant": _mappo_variant(config),
+            "env_steps": int(last["env_steps"] or 0),
+            "iterations": len(rows),
+            "episode_return_mean": last["episode_return_mean"],
+            "rsa_mean": last["rsa_mean"],
+            "win_rate": last["win_rate"],
+            "eval_return_mean": last.get("eval_episode_return_mean"),
+            "eval_rsa_mean": last.get("eval_rsa_mean"),
+            "eval_win_rate": last.get("eval_win_rate"),
+            "env_steps_per_s": (last["env_steps"] or 0) / last["time_s"],
+            "train_time_s": last["time_s"],
+            "num_env_runners": config.num_env_runners,
+            "num_envs_per_env_runner": config.num_envs_per_env_runner,
+            # The --set overrides of config fields (json-safe as given on the CLI).
+            "overrides": options["overrides"],
+            # Every trial option as given (run_spec.TrialOptions; None = the default).
+            "options": options,
+            # RSP's target and gate in the last iteration (None without a gate).
+            "rsp_pref_target_mean": last.get("rsp_pref_target_mean"),
+            "rsp_gate_mean": last.get("rsp_gate_mean"),
+        }
+
+
+def _init_ray(num_env_runners: int) -> None:
+    """Joins ``$RAY_ADDRESS`` or starts a local Ray with a CPU per runner (+1)."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init()
+    else:
+        ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False)
+
+
+def _mappo_variant(config: Any) -> str | None:
+    if not hasattr(config, "is_recurrent"):
+        return None
+    return "rMAPPO" if config.is_recurrent else "feed-forward"
+
+
+def _start_line(algo: str, env: str, steps: int, config: Any) -> str:
+    """The run's first output line: what runs, how, and its global state."""
+    source = global_state_source(config)
+    variant = _mappo_variant(config)
+    kind = "" if variant is None else f" ({variant})"
+    return (
+        f"{algo}{kind} on {env}: {config.num_env_runners} remote env runner(s), "
+        f"{steps} env steps"
+        + ("" if source is None else f", global state from {source}")
+    )
 
 
 #: Sub-folder of ``out`` that holds the run's checkpoint.

@@ -33,8 +33,12 @@ def run_tuned_example(
     args = p.parse_args(argv)
     stop = dict(stop)
     if args.steps is not None:
-        stop["num_env_steps_sampled_lifetime"] = args.steps
+        stop["num_env_steps_sampled_lifetime"] = args.steps  # STEPS_KEY
     config = config.debugging(seed=args.seed)
+    from rsp_rllib.experiments.iteration import STEPS_KEY, TrialResultHook
+
+    if stop.get(STEPS_KEY):  # The end-of-iteration rule of every run.
+        TrialResultHook(int(stop[STEPS_KEY])).attach(config)
 
     import ray
 

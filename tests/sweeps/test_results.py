@@ -6,6 +6,7 @@ import pandas as pd
 import pytest
 from ray.tune import Result
 
+from rsp_rllib.experiments.iteration import flatten_result
 from rsp_rllib.experiments.sweeps.dataset import (
     COLUMNS,
     SCHEMA,
@@ -14,7 +15,6 @@ from rsp_rllib.experiments.sweeps.dataset import (
     write_results,
 )
 from rsp_rllib.experiments.sweeps.results import _regroup, trial_rows
-from rsp_rllib.experiments.train import flatten_result
 
 
 def test_tune_row_reads_like_the_train_result():

@@ -198,9 +198,14 @@ def _init_ray(args: argparse.Namespace) -> bool:
     return True
 
 
+def _error(message: Any) -> int:
+    print(f"rsp-rllib sweep: error: {message}", file=sys.stderr)
+    return 2
+
+
 def run_from_args(sweep: str, args: argparse.Namespace) -> int:
     """Plans, runs (or resumes) and collects a sweep; returns the exit status."""
-    from rsp_rllib.experiments.sweeps.tuner import load_plan, run_sweep
+    from rsp_rllib.experiments.sweeps.tuner import load_plan
 
     storage = absolute(args.storage)
     results = absolute(args.results) if args.results else join(storage, RESULTS_DIRNAME)
@@ -211,33 +216,45 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
             _check_same_grid(saved, plan)
             plan = saved
     except (ValueError, FileNotFoundError, argparse.ArgumentTypeError) as e:
-        print(f"rsp-rllib sweep: error: {e}", file=sys.stderr)
-        return 2
+        return _error(e)
     print(
         f"[sweep] {plan.name}: {plan.num_trials} trials ({len(plan.runs)} runs x "
         f"{len(plan.tasks)} tasks x {len(plan.seeds)} seeds), {plan.budget} env "
         f"steps each; storage {storage}; results {results}",
         flush=True,
     )
-    import ray
     import torch
 
+    torch.set_num_threads(1)
+    if args.collect:
+        return _collect_only(plan, storage, results)
+    from rsp_rllib.experiments.run_folder import RunFolderError
+
+    try:
+        df, path = _run_locked(plan, args, storage, results)
+    except (FileExistsError, RunFolderError) as e:
+        return _error(e)
+    return _report_end(plan, df, path, storage, results)
+
+
+def _run_locked(
+    plan: SweepPlan, args: argparse.Namespace, storage: str, results: str
+) -> tuple[Any, str]:
+    """Runs the sweep under its storage's lock, writing the results dataset after
+    each experiment; returns the last dataset written and its path."""
+    import ray
+
+    from rsp_rllib.experiments.run_folder import run_lock
     from rsp_rllib.experiments.sweeps.dataset import write_results
     from rsp_rllib.experiments.sweeps.results import collect
+    from rsp_rllib.experiments.sweeps.storage import is_uri
+    from rsp_rllib.experiments.sweeps.tuner import run_sweep
 
-    torch.set_num_threads(1)
     written: dict[str, Any] = {}
 
     def save(plan: SweepPlan, grids: list[Any]) -> None:
-        df = collect(grids)
-        written["path"] = write_results(df, results, plan.name)
-        written["df"] = df
-
-    if args.collect:
-        return _collect_only(plan, storage, results)
-
-    from rsp_rllib.experiments.run_folder import RunFolderError, run_lock
-    from rsp_rllib.experiments.sweeps.storage import is_uri
+        written["df"] = collect(grids)
+        written["path"] = write_results(written["df"], results, plan.name)
 
     # One sweep per local storage and name at a time (a URI has no local lock).
     lock = (
@@ -258,13 +275,14 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
                 report_every_s=args.report_every,
                 on_experiment_done=save,
             )
-    except (FileExistsError, RunFolderError) as e:
-        print(f"rsp-rllib sweep: error: {e}", file=sys.stderr)
-        return 2
     finally:
         if started:
             ray.shutdown()
-    df = written["df"]
+    return written["df"], written["path"]
+
+
+def _report_end(plan: SweepPlan, df: Any, path: str, storage: str, results: str) -> int:
+    """Prints what finished; 0 if every trial did, else 1."""
     trials = df.groupby("trial_id").agg(
         complete=("trial_complete", "first"), status=("trial_status", "first")
     )
@@ -280,7 +298,7 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
         )
     print(
         f"[sweep] {plan.name}: {n_ok}/{plan.num_trials} trials complete, "
-        f"{len(df)} rows -> {written['path']}\n"
+        f"{len(df)} rows -> {path}\n"
         f"[sweep] report: rsp-rllib report {results}",
         flush=True,
     )
@@ -295,12 +313,7 @@ def _collect_only(plan: SweepPlan, storage: str, results: str) -> int:
 
     grids = collect_grids(plan, storage)
     if not grids:
-        print(
-            f"rsp-rllib sweep: error: no experiment of sweep {plan.name!r} under "
-            f"{storage}",
-            file=sys.stderr,
-        )
-        return 2
+        return _error(f"no experiment of sweep {plan.name!r} under {storage}")
     df = collect(grids)
     path = write_results(df, results, plan.name)
     trials = df.groupby("trial_id")["trial_complete"].first()

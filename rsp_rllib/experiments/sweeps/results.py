@@ -19,6 +19,7 @@ from typing import Any
 import pandas as pd
 
 from rsp_rllib import constants as C
+from rsp_rllib.experiments.iteration import flatten_result
 from rsp_rllib.experiments.sweeps.dataset import (
     COLUMNS,
     GATE_AGENT_RE,
@@ -28,7 +29,6 @@ from rsp_rllib.experiments.sweeps.dataset import (
 )
 from rsp_rllib.experiments.sweeps.grids import SweepPlan
 from rsp_rllib.experiments.sweeps.tuner import EVAL_FRESH_KEY, STEPS_KEY, SWEEP_KEY
-from rsp_rllib.experiments.train import flatten_result
 
 #: Result groups that ``flatten_result`` reads, as flattened key prefixes.
 _GROUPS = ("evaluation/env_runners", "env_runners", f"learners/{C.SHARED_MODULE_ID}")

@@ -24,36 +24,32 @@ import re
 from collections.abc import Callable
 from typing import Any
 
+from rsp_rllib.experiments.iteration import (
+    EVAL_FRESH_KEY,
+    PROGRESS_KEY,
+    STEPS_KEY,
+    TrialResultHook,
+)
 from rsp_rllib.experiments.sweeps.grids import Run, SweepPlan
 from rsp_rllib.experiments.sweeps.storage import join, read_text, write_text
-from rsp_rllib.experiments.train import (
-    build_config,
-    eval_metrics,
-    evaluation_episodes,
-    flatten_result,
-)
+from rsp_rllib.experiments.train import build_config
+
+#: Re-exported: the end-of-iteration rule of every trial lives in
+#: ``rsp_rllib.experiments.iteration`` (shared with ``rsp-rllib train``).
+__all__ = [
+    "EVAL_FRESH_KEY",
+    "PROGRESS_KEY",
+    "STEPS_KEY",
+    "SWEEP_KEY",
+    "TrialResultHook",
+    "run_sweep",
+    "collect_grids",
+    "load_plan",
+]
 
 #: Key of the sweep's trial description inside each trial's config.
 SWEEP_KEY = "rsp_sweep"
-#: Tune's stop criterion (and the budget's unit).
-STEPS_KEY = "num_env_steps_sampled_lifetime"
 
-#: Result key of the compact metrics that Tune's table shows.
-PROGRESS_KEY = "rsp_progress"
-#: Result key: whether the iteration's evaluation metrics are its own (True) or
-#: RLlib's repeat of an earlier evaluation (False; the results dataset drops them).
-EVAL_FRESH_KEY = "rsp_eval_fresh"
-#: Algorithm attribute: evaluation episodes counted at the hook's last call.
-_EVAL_EPISODES_ATTR = "_rsp_evaluation_episodes"
-#: Compact name -> ``flatten_result`` column.
-_PROGRESS = {
-    "return": "episode_return_mean",
-    "win": "win_rate",
-    "rsa": "rsa_mean",
-    "test_return": "eval_episode_return_mean",
-    "test_win": "eval_win_rate",
-    "test_rsa": "eval_rsa_mean",
-}
 #: Tune's compact table: (result key, column header).
 METRIC_COLUMNS = {
     "training_iteration": "iter",
@@ -75,61 +71,6 @@ PARAMETER_COLUMNS = {
 }
 
 
-class TrialResultHook:
-    """``on_train_result`` callable of every trial.
-
-    1. Greedy evaluation when the budget is reached and the iteration did not
-       evaluate: evaluation otherwise runs every ``evaluation_interval``
-       iterations; this makes the trial's last row (the one Tune stops on) always
-       carry test metrics of the final policy, like ``run_training``'s final
-       evaluation. ``result[EVAL_FRESH_KEY]`` says whether the row's evaluation
-       metrics are its own.
-    2. A compact copy of the headline metrics, plus env steps/s and the ETA
-       of the trial, under ``result[PROGRESS_KEY]`` for Tune's table (its column
-       lookup splits keys at "/", which RLlib's metric names such as
-       ``team/episode_return_mean`` contain).
-
-    Args:
-        budget: Env steps of the trial (Tune's stop criterion).
-    """
-
-    def __init__(self, budget: int) -> None:
-        self.budget = int(budget)
-
-    def __call__(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:
-        steps = result.get(STEPS_KEY) or 0
-        # Whether this iteration evaluated: RLlib repeats the last evaluation in
-        # later results. The count from the previous call lives on the algorithm
-        # (one per trial); the first call of a process takes RLlib's word.
-        seen = getattr(algorithm, _EVAL_EPISODES_ATTR, None)
-        episodes = evaluation_episodes(algorithm)
-        fresh = seen is None or episodes > seen
-        if steps >= self.budget and (
-            eval_metrics(result, fresh=fresh)["eval_num_episodes"] is None
-        ):
-            result["evaluation"] = algorithm.evaluate()
-            fresh, episodes = True, evaluation_episodes(algorithm)
-        setattr(algorithm, _EVAL_EPISODES_ATTR, episodes)
-        result[EVAL_FRESH_KEY] = fresh
-        row = flatten_result(result, eval_fresh=fresh)
-        progress = {
-            short: row[key]
-            for short, key in _PROGRESS.items()
-            if row.get(key) is not None
-        }
-        elapsed = result.get("time_total_s") or 0.0
-        if steps and elapsed > 0:
-            progress["steps_per_s"] = steps / elapsed
-            progress["eta_s"] = max(self.budget - steps, 0) / progress["steps_per_s"]
-        result[PROGRESS_KEY] = progress
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, TrialResultHook) and other.budget == self.budget
-
-    def __hash__(self) -> int:
-        return hash((TrialResultHook, self.budget))
-
-
 class _Pick:
     """``tune.sample_from`` function: one config field's value for a (run, task)."""
 
@@ -146,8 +87,8 @@ def _point(run: str, task: str) -> str:
 
 
 def trial_config(plan: SweepPlan, run: Run, task: str, seed: int = 0) -> Any:
-    """The AlgorithmConfig of one trial (``rsp-rllib train``'s, + final eval);
-    ``--trunk`` applies to the sweep's MAPPO variants."""
+    """The AlgorithmConfig of one trial (``rsp-rllib train``'s for the same
+    options and budget); ``--trunk`` applies to the sweep's MAPPO variants."""
     from rsp_rllib.algorithms.registry import get_algorithm
 
     options = plan.trial
@@ -160,8 +101,9 @@ def trial_config(plan: SweepPlan, run: Run, task: str, seed: int = 0) -> Any:
         beta=run.beta,
         options=options,
         eval_every_steps=plan.eval_every,
+        budget=plan.budget,
     )
-    return config.callbacks(on_train_result=TrialResultHook(plan.budget))
+    return config
 
 
 @dataclasses.dataclass(frozen=True)
@@ -338,54 +280,15 @@ def run_sweep(
         write_text(plan_path(storage, plan.name), plan.to_json())
     grids = []
     for exp in exps:
-        path = join(storage, exp.name)
-        if resume and tune.Tuner.can_restore(path):
-            print(f"[sweep] resuming {exp.name} from {path}", flush=True)
-            # The param space again: Tune keeps its non-primitive values (config
-            # classes, the prebuilt configs) only in memory, so trials it had not
-            # created yet (with max_concurrent) would get its placeholders instead.
-            tuner = tune.Tuner.restore(
-                path,
-                trainable=exp.trainable,
-                resume_errored=True,
-                param_space=param_space(plan, exp),
-            )
-        else:
-            print(
-                f"[sweep] starting {exp.name}: {len(exp.runs)} runs x "
-                f"{len(plan.tasks)} tasks x {len(plan.seeds)} seeds at {path}",
-                flush=True,
-            )
-            tuner = tune.Tuner(
-                exp.trainable,
-                param_space=param_space(plan, exp),
-                tune_config=tune.TuneConfig(
-                    max_concurrent_trials=max_concurrent,
-                    trial_name_creator=trial_name,
-                    trial_dirname_creator=trial_dirname,
-                ),
-                run_config=tune.RunConfig(
-                    name=exp.name,
-                    storage_path=storage,
-                    stop={STEPS_KEY: plan.budget},
-                    checkpoint_config=tune.CheckpointConfig(
-                        checkpoint_frequency=plan.checkpoint_every,
-                        checkpoint_at_end=True,
-                        num_to_keep=2,
-                    ),
-                    failure_config=tune.FailureConfig(max_failures=max_failures),
-                    progress_reporter=tune.CLIReporter(
-                        metric_columns=METRIC_COLUMNS,
-                        parameter_columns=PARAMETER_COLUMNS,
-                        max_report_frequency=int(report_every_s),
-                        max_column_length=40,
-                        # Explicit: its default depends on Tune's process-wide
-                        # verbosity, which any earlier Tune run may have lowered.
-                        print_intermediate_tables=True,
-                    ),
-                    verbose=1,
-                ),
-            )
+        tuner = _tuner(
+            plan,
+            exp,
+            storage,
+            resume=resume,
+            max_concurrent=max_concurrent,
+            max_failures=max_failures,
+            report_every_s=report_every_s,
+        )
         grid = tuner.fit()
         grids.append(grid)
         if on_experiment_done is not None:
@@ -405,6 +308,68 @@ def run_sweep(
             )
             break
     return grids
+
+
+def _tuner(
+    plan: SweepPlan,
+    exp: Experiment,
+    storage: str,
+    *,
+    resume: bool,
+    max_concurrent: int | None,
+    max_failures: int,
+    report_every_s: float,
+) -> Any:
+    """The Tuner of one experiment: restored when ``resume`` finds it, else new."""
+    from ray import tune
+
+    path = join(storage, exp.name)
+    if resume and tune.Tuner.can_restore(path):
+        print(f"[sweep] resuming {exp.name} from {path}", flush=True)
+        # The param space again: Tune keeps its non-primitive values (config
+        # classes, the prebuilt configs) only in memory, so trials it had not
+        # created yet (with max_concurrent) would get its placeholders instead.
+        return tune.Tuner.restore(
+            path,
+            trainable=exp.trainable,
+            resume_errored=True,
+            param_space=param_space(plan, exp),
+        )
+    print(
+        f"[sweep] starting {exp.name}: {len(exp.runs)} runs x "
+        f"{len(plan.tasks)} tasks x {len(plan.seeds)} seeds at {path}",
+        flush=True,
+    )
+    return tune.Tuner(
+        exp.trainable,
+        param_space=param_space(plan, exp),
+        tune_config=tune.TuneConfig(
+            max_concurrent_trials=max_concurrent,
+            trial_name_creator=trial_name,
+            trial_dirname_creator=trial_dirname,
+        ),
+        run_config=tune.RunConfig(
+            name=exp.name,
+            storage_path=storage,
+            stop={STEPS_KEY: plan.budget},
+            checkpoint_config=tune.CheckpointConfig(
+                checkpoint_frequency=plan.checkpoint_every,
+                checkpoint_at_end=True,
+                num_to_keep=2,
+            ),
+            failure_config=tune.FailureConfig(max_failures=max_failures),
+            progress_reporter=tune.CLIReporter(
+                metric_columns=METRIC_COLUMNS,
+                parameter_columns=PARAMETER_COLUMNS,
+                max_report_frequency=int(report_every_s),
+                max_column_length=40,
+                # Explicit: its default depends on Tune's process-wide
+                # verbosity, which any earlier Tune run may have lowered.
+                print_intermediate_tables=True,
+            ),
+            verbose=1,
+        ),
+    )
 
 
 def load_plan(storage: str, name: str) -> SweepPlan:
