@@ -209,6 +209,7 @@ def _train(args: argparse.Namespace) -> int:
     import torch
 
     from rsp_rllib.checkpoints import IncompatibleCheckpointError
+    from rsp_rllib.experiments.cluster import ClusterError
     from rsp_rllib.experiments.train import run_training
 
     torch.set_num_threads(1)
@@ -229,7 +230,7 @@ def _train(args: argparse.Namespace) -> int:
         )
     except IncompatibleCheckpointError as e:
         return _error(f"--resume: {e}")
-    except RunFolderError as e:
+    except (RunFolderError, ClusterError) as e:
         return _error(e)
     finally:
         if ray.is_initialized():

@@ -286,7 +286,7 @@ class _Run:
 
     def execute(self, config: Any) -> dict[str, Any]:
         """Trains (inside the run folder's lock) and writes the summary."""
-        _init_ray(config.num_env_runners)
+        _init_ray(config)
         if self.verbose:
             print(_start_line(self.algo, self.env, self.steps, config), flush=True)
         algorithm, rows = self._start(config)
@@ -399,16 +399,14 @@ class _Run:
         }
 
 
-def _init_ray(num_env_runners: int) -> None:
-    """Joins ``$RAY_ADDRESS`` or starts a local Ray with a CPU per runner (+1)."""
-    import ray
+def _init_ray(config: Any) -> None:
+    """Joins ``$RAY_ADDRESS`` or starts a local Ray with a CPU per env runner
+    (+1); the env runners must fit (``experiments.cluster``: clear errors
+    instead of waiting)."""
+    from rsp_rllib.experiments.cluster import check_fits, init_ray, trial_resources
 
-    if ray.is_initialized():
-        return
-    if os.environ.get("RAY_ADDRESS"):
-        ray.init()
-    else:
-        ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False)
+    init_ray(None, num_cpus=max(2, config.num_env_runners + 1))
+    check_fits({"this run": trial_resources(config, in_driver=True)})
 
 
 def _mappo_variant(config: Any) -> str | None:

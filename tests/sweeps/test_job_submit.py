@@ -111,6 +111,18 @@ def test_job_submit_to_a_loopback_head(tmp_path):
         refused = _ray("job", "list", "--address", address, env=no_token)
         assert refused.returncode != 0
         assert "authentication token" in (refused.stdout + refused.stderr).lower()
+        # A sweep that joins the head without the token ends with a clear error
+        # (Ray's own connect gives up after ~20 s with no word of the token).
+        no_token_sweep = subprocess.run(
+            [str(BIN / "rsp-rllib"), "sweep", "paper_grid", "--smoke", "--algos",
+             "mappo", "--address", f"127.0.0.1:{gcs}", "--storage",
+             str(tmp_path / "refused")],
+            cwd=REPO, env=no_token, capture_output=True, text=True, timeout=300,
+            check=False,
+        )  # fmt: skip
+        assert no_token_sweep.returncode == 2, no_token_sweep.stderr[-3000:]
+        assert "could not join the Ray cluster" in no_token_sweep.stderr
+        assert "RAY_AUTH_TOKEN" in no_token_sweep.stderr
 
         t0 = time.monotonic()
         job = _ray(

@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -184,18 +183,29 @@ def _check_same_grid(saved: SweepPlan, given: SweepPlan) -> None:
         )
 
 
-def _init_ray(args: argparse.Namespace) -> bool:
-    """Joins the given cluster or starts a local Ray; False if already running."""
+def _init_ray(plan: SweepPlan, args: argparse.Namespace) -> bool:
+    """Joins the given cluster or starts a local Ray (False if already running),
+    then checks that every trial fits it (a trial that cannot would stay pending
+    forever)."""
     import ray
 
-    if ray.is_initialized():
-        return False
-    address = args.address or os.environ.get("RAY_ADDRESS")
-    if address:
-        ray.init(address=address)
-    else:
-        ray.init(num_cpus=args.num_cpus, include_dashboard=False)
-    return True
+    from rsp_rllib.experiments.cluster import check_fits, init_ray, trial_resources
+    from rsp_rllib.experiments.sweeps.tuner import trial_config
+
+    started = init_ray(args.address, num_cpus=args.num_cpus)
+    try:
+        check_fits(
+            {
+                f"{run.label} on {task}": trial_resources(trial_config(plan, run, task))
+                for run in plan.runs
+                for task in plan.tasks
+            }
+        )
+    except BaseException:
+        if started:
+            ray.shutdown()
+        raise
+    return started
 
 
 def _error(message: Any) -> int:
@@ -228,11 +238,12 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     if args.collect:
         return _collect_only(plan, storage, results)
+    from rsp_rllib.experiments.cluster import ClusterError
     from rsp_rllib.experiments.run_folder import RunFolderError
 
     try:
         df, path = _run_locked(plan, args, storage, results)
-    except (FileExistsError, RunFolderError) as e:
+    except (FileExistsError, RunFolderError, ClusterError) as e:
         return _error(e)
     return _report_end(plan, df, path, storage, results)
 
@@ -265,7 +276,7 @@ def _run_locked(
     started = False
     try:
         with lock:
-            started = _init_ray(args)
+            started = _init_ray(plan, args)
             run_sweep(
                 plan,
                 storage=storage,
