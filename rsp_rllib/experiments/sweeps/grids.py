@@ -20,6 +20,7 @@ import dataclasses
 import json
 import re
 from collections.abc import Sequence
+from typing import Any
 
 from rsp_rllib.experiments.run_spec import TrialOptions
 
@@ -262,6 +263,32 @@ def _run_label(algo: str, beta: float | None) -> str:
     return algo if beta is None else f"{algo}@beta={beta:g}"
 
 
+def _check_sizes(**sizes: Any) -> None:
+    for label, value in sizes.items():
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{label} must be an integer >= 1, got {value!r}")
+
+
+def _check_trial(
+    variants: Sequence[Any], tasks: Sequence[str], trial: TrialOptions
+) -> None:
+    """The trial options against the sweep's algorithms; every task resolves."""
+    from rsp_rllib.envs import resolve_env
+
+    if trial.trunk is not None and not any(v.base == "mappo" for v in variants):
+        raise ValueError(
+            f"--trunk applies to MAPPO variants only; none of "
+            f"{[v.name for v in variants]} is one"
+        )
+    if trial.overrides:  # Fields unknown to an algorithm's config named now.
+        from rsp_rllib.experiments.train import apply_overrides
+
+        for v in variants:
+            apply_overrides(v.build(None), trial.overrides)
+    for t in tasks:
+        resolve_env(t)
+
+
 def plan_sweep(
     sweep: str,
     *,
@@ -284,7 +311,6 @@ def plan_sweep(
             range, naming the value and what was expected.
     """
     from rsp_rllib.algorithms.registry import get_algorithm
-    from rsp_rllib.envs import resolve_env
 
     d = get_sweep(sweep)
     if name is not None and not NAME_RE.match(name):
@@ -299,35 +325,20 @@ def plan_sweep(
     budget = size.budget if budget is None else budget
     eval_every = size.eval_every if eval_every is None else eval_every
     ckpt = size.checkpoint_every if checkpoint_every is None else checkpoint_every
-    for label, value in (
-        ("seeds", n_seeds),
-        ("budget", budget),
-        ("eval_every", eval_every),
-        ("checkpoint_every", ckpt),
-    ):
-        if not isinstance(value, int) or value < 1:
-            raise ValueError(f"{label} must be an integer >= 1, got {value!r}")
+    _check_sizes(
+        seeds=n_seeds, budget=budget, eval_every=eval_every, checkpoint_every=ckpt
+    )
     if not isinstance(first_seed, int) or first_seed < 0:
         raise ValueError(f"first_seed must be an integer >= 0, got {first_seed!r}")
-    if not algos:
-        raise ValueError("a sweep needs at least one algorithm")
-    if not tasks:
-        raise ValueError("a sweep needs at least one task")
+    if not algos or not tasks:
+        raise ValueError(
+            f"a sweep needs at least one algorithm and one task, got {algos} / {tasks}"
+        )
     if len(set(algos)) != len(algos) or len(set(tasks)) != len(tasks):
         raise ValueError(f"duplicate algorithms {algos} or tasks {tasks}")
     variants = [get_algorithm(a) for a in algos]  # Unknown names raise here.
     trial = trial if trial is not None else TrialOptions(num_env_runners=0)
-    if trial.trunk is not None and not any(v.base == "mappo" for v in variants):
-        raise ValueError(
-            f"--trunk applies to MAPPO variants only; none of {list(algos)} is one"
-        )
-    if trial.overrides:  # Fields unknown to an algorithm's config named now.
-        from rsp_rllib.experiments.train import apply_overrides
-
-        for v in variants:
-            apply_overrides(v.build(None), trial.overrides)
-    for t in tasks:
-        resolve_env(t)
+    _check_trial(variants, tasks, trial)
     if betas is not None:
         betas = tuple(float(b) for b in betas)
         if not betas or any(b < 0 for b in betas):
