@@ -329,7 +329,7 @@ def _md(df: pd.DataFrame) -> str:
     return df.to_markdown(index=False, floatfmt=".2f")
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -369,81 +369,74 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--skip-raw", action="store_true")
     p.add_argument("--skip-train", action="store_true")
-    args = p.parse_args(argv)
-    if args.summarize_runs is not None:
-        s = summarize_runs(
-            Path(args.summarize_runs), args.name, args.title, args.at_steps
-        )
-        print(f"summarized {len(s)} runs")
-        return 0
-    if not args.tasks:
-        p.error("--tasks is required (or --summarize-runs DIR)")
+    return p
 
+
+def _check_names(tasks: list[str], algos: list[str]) -> None:
+    """Clear errors for unknown tasks and algorithm names, before any work."""
     from rsp_rllib.algorithms.registry import get_algorithm
     from rsp_rllib.envs import get_task
+    from rsp_rllib.experiments.bench import RMAPPO_SUFFIX
 
-    for task in args.tasks:
-        get_task(task)  # A clear error for an unknown task, before any work.
+    for task in tasks:
+        get_task(task)
         simulator_module(task)
-    algos = [a for a in args.algos.split(",") if a]
     for name in algos:
-        from rsp_rllib.experiments.bench import RMAPPO_SUFFIX
-
         base = name.removesuffix(RMAPPO_SUFFIX)
-        get_algorithm(base)  # A clear error for an unknown name, before any work.
+        get_algorithm(base)
         if name != base and not base.startswith("mappo"):
             raise ValueError(f"{RMAPPO_SUFFIX} applies to MAPPO variants, not {base!r}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
 
+
+def _train_part(
+    args: argparse.Namespace, algos: list[str], raw: pd.DataFrame | None, out: Path
+) -> None:
+    """Training env steps/s per algorithm, path and runner count, merged into
+    ``train_throughput.csv`` (with the ratio to the run's raw rate)."""
+    import ray
+
+    from rsp_rllib.experiments.bench import throughput
+
+    # Every algorithm stays built (idle actors) while one trains: declare
+    # enough logical CPUs. The machine has 2 real cores.
+    most = len(algos) * len(args.paths) * (1 + max(args.runners))
+    ray.init(num_cpus=2 + most, include_dashboard=False, log_to_driver=False)
+    try:
+        parts = []
+        for runners in args.runners:
+            # Both paths side by side without remote runners; the scaling
+            # with runners on the array path.
+            paths = tuple(args.paths) if runners == 0 else ("array",)
+            parts.append(
+                throughput(args.tasks, algos, (runners,), args.rounds, args.seed, paths)
+            )
+        tp = pd.concat(parts, ignore_index=True)
+    finally:
+        ray.shutdown()
+    if raw is not None:
+        single = {
+            r.env: r.env_steps_per_s
+            for r in raw.itertuples()
+            if r.measure == "simulator (direct, 1 env)"
+        }
+        tp["ratio_to_raw_1env"] = [
+            r.env_steps_per_s / single[r.env] if r.env in single else None
+            for r in tp.itertuples()
+        ]
+    old_tp = out / "train_throughput.csv"
+    if old_tp.exists() and "path" not in pd.read_csv(old_tp).columns:
+        # Rows measured before the array path existed were RLlib's loop.
+        old = pd.read_csv(old_tp).assign(path="rllib")
+        atomic_write_bytes(old_tp, old.to_csv(index=False).encode())
+    tp = _merge(old_tp, tp, ["env", "algo", "path", "num_env_runners"])
+    atomic_write_bytes(out / "train_throughput.csv", tp.to_csv(index=False).encode())
+
+
+def _markdown(args: argparse.Namespace, out: Path) -> str:
+    """``throughput.md``: the run's settings and both tables as they stand."""
     import ray
     import torch
 
-    torch.set_num_threads(1)
-    if not args.skip_raw:
-        raw = raw_throughput(args.tasks, args.seconds, args.seed)
-        raw = _merge(out / "raw_throughput.csv", raw, ["env", "measure"])
-        atomic_write_bytes(out / "raw_throughput.csv", raw.to_csv(index=False).encode())
-    if not args.skip_train:
-        from rsp_rllib.experiments.bench import throughput
-
-        # Every algorithm stays built (idle actors) while one trains: declare
-        # enough logical CPUs. The machine has 2 real cores.
-        most = len(algos) * len(args.paths) * (1 + max(args.runners))
-        ray.init(num_cpus=2 + most, include_dashboard=False, log_to_driver=False)
-        try:
-            parts = []
-            for runners in args.runners:
-                # Both paths side by side without remote runners; the scaling
-                # with runners on the array path.
-                paths = tuple(args.paths) if runners == 0 else ("array",)
-                parts.append(
-                    throughput(
-                        args.tasks, algos, (runners,), args.rounds, args.seed, paths
-                    )
-                )
-            tp = pd.concat(parts, ignore_index=True)
-        finally:
-            ray.shutdown()
-        if not args.skip_raw:
-            single = {
-                r.env: r.env_steps_per_s
-                for r in raw.itertuples()
-                if r.measure == "simulator (direct, 1 env)"
-            }
-            tp["ratio_to_raw_1env"] = [
-                r.env_steps_per_s / single[r.env] if r.env in single else None
-                for r in tp.itertuples()
-            ]
-        old_tp = out / "train_throughput.csv"
-        if old_tp.exists() and "path" not in pd.read_csv(old_tp).columns:
-            # Rows measured before the array path existed were RLlib's loop.
-            old = pd.read_csv(old_tp).assign(path="rllib")
-            atomic_write_bytes(old_tp, old.to_csv(index=False).encode())
-        tp = _merge(old_tp, tp, ["env", "algo", "path", "num_env_runners"])
-        atomic_write_bytes(
-            out / "train_throughput.csv", tp.to_csv(index=False).encode()
-        )
     meta = {
         "written": time.strftime("%Y-%m-%d %H:%M:%S"),
         "python": platform.python_version(),
@@ -469,7 +462,36 @@ def main(argv: list[str] | None = None) -> int:
             + _md(pd.read_csv(out / "train_throughput.csv"))
             + "\n"
         )
-    text = "\n".join(md)
+    return "\n".join(md)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = _parser()
+    args = p.parse_args(argv)
+    if args.summarize_runs is not None:
+        s = summarize_runs(
+            Path(args.summarize_runs), args.name, args.title, args.at_steps
+        )
+        print(f"summarized {len(s)} runs")
+        return 0
+    if not args.tasks:
+        p.error("--tasks is required (or --summarize-runs DIR)")
+    algos = [a for a in args.algos.split(",") if a]
+    _check_names(args.tasks, algos)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    import torch
+
+    torch.set_num_threads(1)
+    raw = None
+    if not args.skip_raw:
+        raw = raw_throughput(args.tasks, args.seconds, args.seed)
+        raw = _merge(out / "raw_throughput.csv", raw, ["env", "measure"])
+        atomic_write_bytes(out / "raw_throughput.csv", raw.to_csv(index=False).encode())
+    if not args.skip_train:
+        _train_part(args, algos, raw, out)
+    text = _markdown(args, out)
     atomic_write_bytes(out / "throughput.md", text.encode())
     print(text)
     return 0
