@@ -143,9 +143,8 @@ def compare(a: list[float], b: list[float]) -> str:
     return "same"
 
 
-def claims(runs: pd.DataFrame, smax_tasks, grf_tasks) -> pd.DataFrame:
-    """One row per (claim, task, base): the paper's statement, the numbers and the
-    verdict, from ``runs`` (``runs_table``)."""
+def _claim1_rows(runs: pd.DataFrame, smax_tasks) -> list[dict]:
+    """Claim 1 (SMACv2-like): the bases keep RSA high; RSP matches or beats."""
     rows = []
     for env in smax_tasks:
         for base, rsp in PAIRS:
@@ -186,6 +185,12 @@ def claims(runs: pd.DataFrame, smax_tasks, grf_tasks) -> pd.DataFrame:
                     "verdict": verdict,
                 }
             )
+    return rows
+
+
+def _claim2_rows(runs: pd.DataFrame, grf_tasks) -> list[dict]:
+    """Claim 2 (GRF): RSP wins more, with a lower, steadier RSA."""
+    rows = []
     for env in grf_tasks:
         for base, rsp in PAIRS:
             col = "eval_win_rate"
@@ -222,6 +227,12 @@ def claims(runs: pd.DataFrame, smax_tasks, grf_tasks) -> pd.DataFrame:
                     "verdict": verdict,
                 }
             )
+    return rows
+
+
+def _claim3_rows(runs: pd.DataFrame, smax_tasks) -> list[dict]:
+    """Claim 3 (ablations, first SMAX task): RSP vs no gate / no preference."""
+    rows = []
     for env in smax_tasks[:1]:
         for rsp, (nogate, nopref) in ABLATIONS.items():
             col = "eval_win_rate"
@@ -247,6 +258,17 @@ def claims(runs: pd.DataFrame, smax_tasks, grf_tasks) -> pd.DataFrame:
                     "verdict": verdict,
                 }
             )
+    return rows
+
+
+def claims(runs: pd.DataFrame, smax_tasks, grf_tasks) -> pd.DataFrame:
+    """One row per (claim, task, base): the paper's statement, the numbers and the
+    verdict, from ``runs`` (``runs_table``)."""
+    rows = [
+        *_claim1_rows(runs, smax_tasks),
+        *_claim2_rows(runs, grf_tasks),
+        *_claim3_rows(runs, smax_tasks),
+    ]
     return pd.DataFrame(rows, columns=["claim", "task", "base", "measured", "verdict"])
 
 
