@@ -153,7 +153,7 @@ def _task_steps(items: list[str]) -> list[tuple[str, int]]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
         "--tasks",
@@ -172,7 +172,63 @@ def main(argv: list[str] | None = None) -> int:
         help="run folders (gitignored)",
     )
     p.add_argument("--out", type=Path, default=Path("results/rsp"))
-    args = p.parse_args(argv)
+    return p
+
+
+def _measure(tasks, random_steps: int, train, seeds, runs: Path) -> list[dict]:
+    """Random-play rows for ``tasks`` (a missing extra is named and skipped),
+    then trained rows for each (task, steps) of ``train`` and each of
+    ``TRAIN_ALGOS``."""
+    rows = []
+    for task in tasks:
+        try:
+            rows.append(
+                {"task": task, "phase": "random", **random_play(task, random_steps)}
+            )
+        except ImportError as err:  # A missing extra: named, not silently dropped.
+            print(f"skip {task}: {err}", file=sys.stderr)
+            continue
+        print(rows[-1], flush=True)
+    if not train:
+        return rows
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        for task, steps in train:
+            for algo in TRAIN_ALGOS:
+                rows.append(
+                    {
+                        "task": task,
+                        "phase": algo,
+                        **trained(task, algo, steps, seeds, runs),
+                    }
+                )
+                print(rows[-1], flush=True)
+    finally:
+        ray.shutdown()
+    return rows
+
+
+def _merged(rows: list[dict], old: pd.DataFrame) -> pd.DataFrame:
+    """The new rows, plus the old rows of tasks / phases this call did not
+    measure, sorted."""
+    new = pd.DataFrame(rows) if rows else old
+    if rows and not old.empty:
+        key = set(zip(new["task"], new["phase"], strict=True))
+        keep = [
+            (t, ph) not in key for t, ph in zip(old["task"], old["phase"], strict=True)
+        ]
+        new = pd.concat([old[keep], new], ignore_index=True)
+    new = new.sort_values(["task", "phase"]).reset_index(drop=True)
+    for col in ("steps", "episodes", "seeds"):
+        if col in new:
+            new[col] = new[col].astype("Int64")
+    return new
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     from rsp_rllib.envs import get_task, list_tasks
 
     train = _task_steps(args.train_tasks)
@@ -181,51 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     tasks = args.tasks if args.tasks is not None else [t.name for t in list_tasks()]
     csv = args.out / "target_by_task.csv"
     old = pd.read_csv(csv) if csv.exists() else pd.DataFrame()
-    rows = []
-    for task in tasks:
-        try:
-            rows.append(
-                {
-                    "task": task,
-                    "phase": "random",
-                    **random_play(task, args.random_steps),
-                }
-            )
-        except ImportError as err:  # A missing extra: named, not silently dropped.
-            print(f"skip {task}: {err}", file=sys.stderr)
-            continue
-        print(rows[-1], flush=True)
-    if train:
-        import ray
-
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-        try:
-            for task, steps in train:
-                for algo in TRAIN_ALGOS:
-                    rows.append(
-                        {
-                            "task": task,
-                            "phase": algo,
-                            **trained(task, algo, steps, args.seeds, args.runs),
-                        }
-                    )
-                    print(rows[-1], flush=True)
-        finally:
-            ray.shutdown()
-    new = pd.DataFrame(rows) if rows else old
-    if rows and not old.empty:  # Keep rows of tasks / phases this call did not measure.
-        key = set(zip(new["task"], new["phase"], strict=True))
-        old = old[
-            [
-                (t, ph) not in key
-                for t, ph in zip(old["task"], old["phase"], strict=True)
-            ]
-        ]
-        new = pd.concat([old, new], ignore_index=True)
-    new = new.sort_values(["task", "phase"]).reset_index(drop=True)
-    for col in ("steps", "episodes", "seeds"):
-        if col in new:
-            new[col] = new[col].astype("Int64")
+    rows = _measure(tasks, args.random_steps, train, args.seeds, args.runs)
+    new = _merged(rows, old)
     shown = new.astype(object).where(new.notna(), "")
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(csv, new.to_csv(index=False).encode())
