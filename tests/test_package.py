@@ -155,3 +155,26 @@ def test_validate_builds_the_env_once(monkeypatch):
         given = cls().task("builtin/same_action").sharing(agent_ids=["agent_0"])
         with pytest.raises(ValueError, match="do not match the env's possible"):
             given.validate()
+
+
+#: Longest harness function body (lines, docstring excluded): one job each.
+MAX_HARNESS_FUNCTION_LINES = 70
+
+
+def test_harness_functions_stay_short():
+    """A harness function longer than this was doing several jobs (issue: one run
+    path, no 167-line run functions); split it."""
+    harness = Path(rsp_rllib.__file__).parent / "experiments"
+    long = []
+    for path in sorted(harness.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            first = node.body[0]
+            doc = isinstance(first, ast.Expr) and isinstance(
+                getattr(first, "value", None), ast.Constant
+            )
+            start = first.end_lineno + 1 if doc else first.lineno
+            if node.end_lineno - start + 1 > MAX_HARNESS_FUNCTION_LINES:
+                long.append(f"{path.relative_to(harness)}:{node.name}")
+    assert long == []

@@ -234,7 +234,7 @@ def _md(df: pd.DataFrame) -> str:
     return df.to_markdown(index=False, floatfmt=".3f")
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -262,26 +262,13 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="tiny sizes, to check the bench itself runs",
     )
-    args = p.parse_args(argv)
-    if args.quick:
-        args.rounds, args.steps, args.seeds = 1, 2000, 1
-        args.mpe_steps, args.mpe_seeds = 2000, 1
+    return p
 
+
+def _parts(args: argparse.Namespace, out: Path) -> None:
+    """The parts not skipped, each writing its own files under ``out``."""
     import ray
-    import torch
 
-    torch.set_num_threads(1)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "ray": ray.__version__,
-        "cpus": 2,
-        "args": vars(args),
-    }
-    md = [f"# rsp_rllib benchmarks\n\n```\n{json.dumps(meta, indent=1)}\n```\n"]
     # Throughput keeps every algorithm built at once (interleaved rounds), each with
     # its own env runner actors, while only one trains at a time: declare enough
     # logical CPUs for the idle actors to exist. The machine has 2 real cores.
@@ -314,11 +301,33 @@ def main(argv: list[str] | None = None) -> int:
                 out,
                 title=f"MPE simple_spread after {args.mpe_steps} env steps, "
                 f"{args.mpe_seeds} seed(s)",
-                note="Random play scores a team return of -27.0 +- 7.6 per episode "
-                "(200 episodes, 25 steps).",
             )
     finally:
         ray.shutdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.quick:
+        args.rounds, args.steps, args.seeds = 1, 2000, 1
+        args.mpe_steps, args.mpe_seeds = 2000, 1
+
+    import ray
+    import torch
+
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "ray": ray.__version__,
+        "cpus": 2,
+        "args": vars(args),
+    }
+    md = [f"# rsp_rllib benchmarks\n\n```\n{json.dumps(meta, indent=1)}\n```\n"]
+    _parts(args, out)
     # bench.md: the latest of each part (a part can be rerun alone with --skip-*).
     for name in ("throughput.md", "learning.md", "mpe.md"):
         if (out / name).exists():

@@ -25,7 +25,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p.add_argument("--version", action="version", version=f"rsp-rllib {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
+    _add_train_parser(sub)
+    _add_sweep_parser(sub)
+    _add_report_parser(sub)
+    sub.add_parser("list-tasks", help="registered tasks")
+    sub.add_parser("list-algos", help="algorithm names and what they are")
+    return p
 
+
+def _add_train_parser(sub: Any) -> None:
     t = sub.add_parser("train", help="train one algorithm on one task")
     t.add_argument("--algo", required=True, help="see `rsp-rllib list-algos`")
     t.add_argument(
@@ -75,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--quiet", action="store_true", help="no per-iteration lines")
 
+
+def _add_sweep_parser(sub: Any) -> None:
     from rsp_rllib.experiments.sweeps.cli import add_sweep_arguments
     from rsp_rllib.experiments.sweeps.grids import SWEEPS
 
@@ -90,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_sweep_arguments(sw)
 
+
+def _add_report_parser(sub: Any) -> None:
     rp = sub.add_parser(
         "report", help="figures and tables from a sweep results dataset"
     )
@@ -103,10 +115,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="output folder (default: 'report' next to the results folder)",
     )
-
-    sub.add_parser("list-tasks", help="registered tasks")
-    sub.add_parser("list-algos", help="algorithm names and what they are")
-    return p
 
 
 def _check_checkpoint_args(args: argparse.Namespace) -> None:

@@ -17,6 +17,52 @@ TASKS = ("builtin/distinct_roles", "builtin/same_action")
 ALGOS = ("mappo-noid", "mappo", "mappo-rsp")
 
 
+#: The demo table's columns (from each run's summary.json).
+COLUMNS = [
+    "env",
+    "algo",
+    "episode_return_mean",
+    "eval_return_mean",
+    "ideal_return",
+    "rsa_mean",
+    "eval_rsa_mean",
+    "ideal_rsa",
+    "rsp_gate_mean",
+    "rsp_pref_target_mean",
+    "env_steps_per_s",
+]
+
+
+def _train_all(out: Path, steps: int, seed: int) -> tuple[list[dict], list[Path]]:
+    """Every (task, algorithm) run of the demo; their summaries and folders."""
+    import ray
+
+    from rsp_rllib.experiments.train import run_training
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    summaries, dirs = [], []
+    try:
+        for task in TASKS:
+            for algo in ALGOS:
+                run_dir = out / task.replace("/", "__") / algo
+                print(f"\n=== {algo} on {task} ({steps} env steps) ===", flush=True)
+                summaries.append(
+                    run_training(
+                        algo=algo,
+                        env=task,
+                        steps=steps,
+                        seed=seed,
+                        out=run_dir,
+                        eval_every_steps=steps,
+                        overwrite=True,  # `make demo` again replaces the last demo.
+                    )
+                )
+                dirs.append(run_dir)
+    finally:
+        ray.shutdown()
+    return summaries, dirs
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--out", default="demo_out")
@@ -24,60 +70,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
 
-    import ray
     import torch
 
     from rsp_rllib.envs import get_task
+    from rsp_rllib.experiments.files import atomic_write_bytes
     from rsp_rllib.experiments.report import load_runs, plot_curves
-    from rsp_rllib.experiments.train import run_training
 
     torch.set_num_threads(1)
     out = Path(args.out)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    summaries, dirs = [], []
-    try:
-        for task in TASKS:
-            for algo in ALGOS:
-                run_dir = out / task.replace("/", "__") / algo
-                print(
-                    f"\n=== {algo} on {task} ({args.steps} env steps) ===", flush=True
-                )
-                summaries.append(
-                    run_training(
-                        algo=algo,
-                        env=task,
-                        steps=args.steps,
-                        seed=args.seed,
-                        out=run_dir,
-                        eval_every_steps=args.steps,
-                        overwrite=True,  # `make demo` again replaces the last demo.
-                    )
-                )
-                dirs.append(run_dir)
-    finally:
-        ray.shutdown()
-
+    summaries, dirs = _train_all(out, args.steps, args.seed)
     df = pd.DataFrame(summaries)
     df["ideal_return"] = [get_task(t).ideal_return for t in df["env"]]
     df["ideal_rsa"] = [get_task(t).ideal_rsa for t in df["env"]]
-    table = df[
-        [
-            "env",
-            "algo",
-            "episode_return_mean",
-            "eval_return_mean",
-            "ideal_return",
-            "rsa_mean",
-            "eval_rsa_mean",
-            "ideal_rsa",
-            "rsp_gate_mean",
-            "rsp_pref_target_mean",
-            "env_steps_per_s",
-        ]
-    ]
+    table = df[COLUMNS]
     print("\n" + table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
-    (out / "summary.md").write_text(table.to_markdown(index=False, floatfmt=".3f"))
-    (out / "summary.json").write_text(json.dumps(summaries, indent=2))
+    md = table.to_markdown(index=False, floatfmt=".3f")
+    atomic_write_bytes(out / "summary.md", md.encode())
+    atomic_write_bytes(out / "summary.json", json.dumps(summaries, indent=2).encode())
     png = plot_curves(
         load_runs(dirs),
         out / "curves.png",

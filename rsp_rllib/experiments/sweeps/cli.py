@@ -47,6 +47,14 @@ def _name(s: str) -> str:
 
 def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     """The options of one sweep (everything but its name)."""
+    _add_grid_arguments(p)
+    # Trials share the node's cores: no remote env runner unless asked for.
+    add_trial_arguments(p, defaults={"num_env_runners": 0})
+    _add_running_arguments(p)
+
+
+def _add_grid_arguments(p: argparse.ArgumentParser) -> None:
+    """What the sweep crosses and how long each trial runs."""
     p.add_argument(
         "--smoke", action="store_true", help="the small size (minutes on 2 cores)"
     )
@@ -92,8 +100,10 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
         metavar="ITERS",
         help="checkpoint every ITERS iterations (and at the end)",
     )
-    # Trials share the node's cores: no remote env runner unless asked for.
-    add_trial_arguments(p, defaults={"num_env_runners": 0})
+
+
+def _add_running_arguments(p: argparse.ArgumentParser) -> None:
+    """Where the sweep runs and keeps its files, resuming and collecting."""
     p.add_argument(
         "--storage",
         default=DEFAULT_STORAGE,
