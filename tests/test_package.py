@@ -128,6 +128,17 @@ def test_report_modules_load_neither_torch_nor_ray():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+def test_cli_help_loads_no_heavy_module():
+    # `rsp-rllib --help` and each subcommand's --help build every parser.
+    code = (
+        "import sys; from rsp_rllib.experiments.cli import build_parser; "
+        "build_parser(); "
+        "heavy = sorted(m for m in ('torch', 'ray', 'jax', 'pandas', 'pyarrow') "
+        "if m in sys.modules); assert not heavy, heavy"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
 def test_validate_builds_the_env_once(monkeypatch):
     """validate() checks agent ids against the env once; later calls (RLlib
     validates on every build and copy) build no env, until the env changes."""

@@ -12,8 +12,10 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import pandas as pd
+if TYPE_CHECKING:  # pandas loads only where a frame is written.
+    import pandas as pd
 
 
 def _umask() -> int:

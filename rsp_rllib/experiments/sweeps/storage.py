@@ -10,10 +10,12 @@ from __future__ import annotations
 import io
 import os
 from pathlib import Path
-
-import pandas as pd
+from typing import TYPE_CHECKING
 
 from rsp_rllib.experiments.files import atomic_write_bytes
+
+if TYPE_CHECKING:  # pandas loads only where a frame is written.
+    import pandas as pd
 
 
 def is_uri(path: str) -> bool:
