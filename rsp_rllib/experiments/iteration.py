@@ -37,6 +37,18 @@ EVAL_FRESH_KEY = "rsp_eval_fresh"
 PROGRESS_KEY = "rsp_progress"
 #: Algorithm attribute: evaluation episodes counted at the hook's last look.
 _EVAL_EPISODES_ATTR = "_rsp_evaluation_episodes"
+#: The agent module's learner statistics a progress row keeps (PPO's and QMIX's).
+LEARNER_STATS = (
+    "policy_loss",
+    "vf_loss",
+    "entropy",
+    "vf_explained_var",
+    "loss",
+    "td_error_abs",
+    "q_taken_mean",
+    "target_mean",
+    "epsilon",
+)
 #: Compact name -> ``flatten_result`` column.
 PROGRESS_COLUMNS = {
     "return": "episode_return_mean",
@@ -123,17 +135,7 @@ def flatten_result(
     }
     stats = (result.get("learners") or {}).get(C.SHARED_MODULE_ID)
     if isinstance(stats, dict):  # The agent module (QMIX's "mixer" has no such keys).
-        for key in (
-            "policy_loss",
-            "vf_loss",
-            "entropy",
-            "vf_explained_var",
-            "loss",
-            "td_error_abs",
-            "q_taken_mean",
-            "target_mean",
-            "epsilon",
-        ):
+        for key in LEARNER_STATS:
             if key in stats:
                 row[key] = _num(stats[key])
         for key, value in stats.items():

@@ -19,6 +19,7 @@ from pathlib import Path
 import pandas as pd
 import pyarrow as pa
 
+from rsp_rllib.experiments.iteration import LEARNER_STATS
 from rsp_rllib.experiments.sweeps.storage import join, write_parquet
 
 #: Partition column (the sweep's name, e.g. "ablation-smoke").
@@ -63,15 +64,7 @@ METRIC_FIELDS = [
     "eval_rsa_mean",
     "eval_win_rate",
     "eval_num_episodes",
-    "policy_loss",
-    "vf_loss",
-    "entropy",
-    "vf_explained_var",
-    "loss",
-    "td_error_abs",
-    "q_taken_mean",
-    "target_mean",
-    "epsilon",
+    *LEARNER_STATS,
     "rsp_pref_loss",
     "rsp_gate_mean",
     "rsp_gate_p10",
