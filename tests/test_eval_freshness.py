@@ -35,6 +35,10 @@ def test_progress_rows_carry_only_their_own_evaluation(ray_start, tmp_path):
     assert df["env_steps"].tolist() == [2000, 4000, 6000, 8000]
     assert df["eval_num_episodes"].isna().tolist() == [True, False, True, False]
     assert summary["eval_return_mean"] == df["eval_episode_return_mean"].iloc[-1]
+    # Evaluation time is counted in the iterations that evaluated, and only there.
+    assert [t > 0 for t in df["eval_time_s"]] == [False, True, False, True]
+    assert summary["eval_time_s"] == df["eval_time_s"].sum()
+    assert summary["eval_time_s"] < summary["train_time_s"]
 
 
 def test_a_resumed_run_does_not_take_a_repeat_for_an_evaluation(ray_start, tmp_path):
@@ -66,6 +70,8 @@ def test_train_and_sweeps_share_the_end_of_iteration_rule():
         assert config.callbacks_on_train_result == hook
         assert config.callbacks_on_algorithm_init == TrialResultHook.sync
         assert config.callbacks_on_checkpoint_loaded == TrialResultHook.sync
+        assert config.callbacks_on_evaluate_start == TrialResultHook.evaluation_started
+        assert config.callbacks_on_evaluate_end == TrialResultHook.evaluation_ended
     assert (
         build_config(algo="mappo", env=TASK, seed=0).callbacks_on_train_result is None
     )

@@ -16,7 +16,10 @@ harness's own loop or Tune calls it:
 2. **The final policy is evaluated**: when the iteration reaches the budget and
    did not evaluate, the hook runs ``algorithm.evaluate()`` (if the run evaluates
    at all), so a run's last row always carries the final policy's greedy metrics.
-3. **A compact progress copy** of the headline metrics, env steps/s and the ETA
+3. **Evaluation time**: the iteration's wall seconds in greedy evaluation
+   (``result[EVAL_TIME_KEY]``, the progress rows' ``eval_time_s``), so that
+   training speed can be read without the tests.
+4. **A compact progress copy** of the headline metrics, env steps/s and the ETA
    under ``result[PROGRESS_KEY]`` (Tune's table: its column lookup splits keys at
    "/", which RLlib's metric names such as ``team/episode_return_mean`` contain).
 """
@@ -24,6 +27,7 @@ harness's own loop or Tune calls it:
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 from rsp_rllib import constants as C
@@ -35,6 +39,13 @@ STEPS_KEY = "num_env_steps_sampled_lifetime"
 EVAL_FRESH_KEY = "rsp_eval_fresh"
 #: Result key of the compact metrics that Tune's table shows.
 PROGRESS_KEY = "rsp_progress"
+#: Result key: wall seconds the iteration spent in greedy evaluation (measured by
+#: the hook's evaluate callbacks), so training speed can exclude the tests.
+EVAL_TIME_KEY = "rsp_eval_time_s"
+#: Algorithm attributes: when the running evaluation started, and the evaluation
+#: seconds of the iteration so far.
+_EVAL_START_ATTR = "_rsp_evaluation_started"
+_EVAL_SECONDS_ATTR = "_rsp_evaluation_seconds"
 #: Algorithm attribute: evaluation episodes counted at the hook's last look.
 _EVAL_EPISODES_ATTR = "_rsp_evaluation_episodes"
 #: The agent module's learner statistics a progress row keeps (PPO's and QMIX's).
@@ -132,6 +143,7 @@ def flatten_result(
         "win_rate": _num(er.get(C.WIN_RATE)),
         "num_episodes": _num(er.get("num_episodes")),
         **eval_metrics(result, fresh=eval_fresh),
+        "eval_time_s": _num(result.get(EVAL_TIME_KEY)),
     }
     stats = (result.get("learners") or {}).get(C.SHARED_MODULE_ID)
     if isinstance(stats, dict):  # The agent module (QMIX's "mixer" has no such keys).
@@ -179,6 +191,8 @@ class TrialResultHook:
             on_algorithm_init=self.sync,
             on_checkpoint_loaded=self.sync,
             on_train_result=self,
+            on_evaluate_start=self.evaluation_started,
+            on_evaluate_end=self.evaluation_ended,
         )
 
     @staticmethod
@@ -186,6 +200,21 @@ class TrialResultHook:
         """Takes the algorithm's evaluation-episode count as the baseline of its
         next iteration (after a build or a restore)."""
         setattr(algorithm, _EVAL_EPISODES_ATTR, evaluation_episodes(algorithm))
+
+    @staticmethod
+    def evaluation_started(*, algorithm: Any, **kwargs: Any) -> None:
+        """Notes when a greedy evaluation starts (``on_evaluate_start``)."""
+        setattr(algorithm, _EVAL_START_ATTR, time.perf_counter())
+
+    @staticmethod
+    def evaluation_ended(*, algorithm: Any, **kwargs: Any) -> None:
+        """Adds the evaluation's wall time to the iteration's (``on_evaluate_end``)."""
+        started = getattr(algorithm, _EVAL_START_ATTR, None)
+        if started is not None:
+            spent = getattr(algorithm, _EVAL_SECONDS_ATTR, 0.0)
+            spent += time.perf_counter() - started
+            setattr(algorithm, _EVAL_SECONDS_ATTR, spent)
+            setattr(algorithm, _EVAL_START_ATTR, None)
 
     def __call__(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:
         steps = result.get(STEPS_KEY) or 0
@@ -203,6 +232,8 @@ class TrialResultHook:
             fresh, episodes = True, evaluation_episodes(algorithm)
         setattr(algorithm, _EVAL_EPISODES_ATTR, episodes)
         result[EVAL_FRESH_KEY] = fresh
+        result[EVAL_TIME_KEY] = getattr(algorithm, _EVAL_SECONDS_ATTR, 0.0)
+        setattr(algorithm, _EVAL_SECONDS_ATTR, 0.0)
         row = flatten_result(result, eval_fresh=fresh)
         progress = {
             short: row[key]

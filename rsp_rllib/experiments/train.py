@@ -385,6 +385,7 @@ class _Run:
 
     def _summary(self, config: Any, rows: list[dict[str, Any]]) -> dict[str, Any]:
         last = rows[-1]
+        eval_time = sum(r.get("eval_time_s") or 0.0 for r in rows)
         rsp = config.rsp_options
         options = self.options.to_dict()
         return {
@@ -407,6 +408,8 @@ class _Run:
             "eval_win_rate": last.get("eval_win_rate"),
             "env_steps_per_s": (last["env_steps"] or 0) / last["time_s"],
             "train_time_s": last["time_s"],
+            # Of train_time_s, the seconds spent in greedy evaluation.
+            "eval_time_s": eval_time,
             "num_env_runners": config.num_env_runners,
             "num_envs_per_env_runner": config.num_envs_per_env_runner,
             # The --set overrides of config fields (json-safe as given on the CLI).
