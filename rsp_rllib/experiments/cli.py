@@ -218,7 +218,7 @@ def _train(args: argparse.Namespace) -> int:
 
     from rsp_rllib.checkpoints import IncompatibleCheckpointError
     from rsp_rllib.experiments.cluster import ClusterError
-    from rsp_rllib.experiments.train import run_training
+    from rsp_rllib.experiments.train import SettingsError, run_training
 
     torch.set_num_threads(1)
     try:
@@ -238,7 +238,7 @@ def _train(args: argparse.Namespace) -> int:
         )
     except IncompatibleCheckpointError as e:
         return _error(f"--resume: {e}")
-    except (RunFolderError, ClusterError) as e:
+    except (RunFolderError, ClusterError, SettingsError) as e:
         return _error(e)
     finally:
         if ray.is_initialized():

@@ -27,6 +27,23 @@ from rsp_rllib.experiments.iteration import (
 from rsp_rllib.experiments.run_spec import TrialOptions
 
 
+class SettingsError(ValueError):
+    """A run's settings that RLlib's config validation rejects together (e.g. a
+    ``--set`` batch size that the env runners' fragments cannot fill)."""
+
+
+def validated(config: Any) -> Any:
+    """``config`` after RLlib's ``validate()``, its ``ValueError`` as a
+    :class:`SettingsError` that says so (the CLIs print it as one line)."""
+    try:
+        config.validate()
+    except SettingsError:
+        raise
+    except ValueError as err:
+        raise SettingsError(f"the run's settings do not fit together: {err}") from err
+    return config
+
+
 def global_state_source(config: Any) -> str | None:
     """Where the run's global state comes from (critic / mixer input), or None.
 
@@ -266,6 +283,7 @@ def run_training(
         eval_every_steps=eval_every_steps,
         budget=steps,
     )
+    validated(config)
     if run.out_dir is None:
         return run.execute(config)
     with run_folder.run_lock(run.out_dir):

@@ -118,3 +118,17 @@ def test_sweep_bad_input_fails_before_ray(capsys, tmp_path):
     )
     assert "no sweep 'ablation-smoke'" in capsys.readouterr().err
     assert not (tmp_path / "rsp_results").exists()
+
+
+def test_sweep_settings_rllib_rejects_together_exit_2(capsys, tmp_path):
+    # Checked for every trial before Tune starts; Ray is shut down again.
+    import ray
+
+    argv = ["sweep", "paper_grid", "--smoke", "--algos", "mappo", "--tasks",
+            "builtin/same_action", "--num-cpus", "1", "--num-env-runners", "0",
+            "--storage", str(tmp_path), "--set", "train_batch_size_per_learner=250",
+            "rollout_fragment_length=7"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "rsp-rllib sweep: error: the run's settings do not fit together" in err
+    assert not ray.is_initialized()

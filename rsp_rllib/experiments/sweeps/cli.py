@@ -201,12 +201,15 @@ def _init_ray(plan: SweepPlan, args: argparse.Namespace) -> bool:
 
     from rsp_rllib.experiments.cluster import check_fits, init_ray, trial_resources
     from rsp_rllib.experiments.sweeps.tuner import trial_config
+    from rsp_rllib.experiments.train import validated
 
     started = init_ray(args.address, num_cpus=args.num_cpus)
     try:
         check_fits(
             {
-                f"{run.label} on {task}": trial_resources(trial_config(plan, run, task))
+                f"{run.label} on {task}": trial_resources(
+                    validated(trial_config(plan, run, task))
+                )
                 for run in plan.runs
                 for task in plan.tasks
             }
@@ -250,10 +253,11 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
         return _collect_only(plan, storage, results)
     from rsp_rllib.experiments.cluster import ClusterError
     from rsp_rllib.experiments.run_folder import RunFolderError
+    from rsp_rllib.experiments.train import SettingsError
 
     try:
         df, path = _run_locked(plan, args, storage, results)
-    except (FileExistsError, RunFolderError, ClusterError) as e:
+    except (FileExistsError, RunFolderError, ClusterError, SettingsError) as e:
         return _error(e)
     return _report_end(plan, df, path, storage, results)
 
