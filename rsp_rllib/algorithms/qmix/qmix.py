@@ -155,6 +155,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         self.episodes_per_update = 4
         self.target_update_interval = 200
         self.team_reward = "mean"
+        self.reward_scale = 1.0
         self.time_limit_terminal = False
         self.obs_last_action = True
         self.checkpoint_replay = True
@@ -190,6 +191,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         episodes_per_update: float = NotProvided,
         target_update_interval: int = NotProvided,
         team_reward: str = NotProvided,
+        reward_scale: float = NotProvided,
         time_limit_terminal: bool = NotProvided,
         obs_last_action: bool = NotProvided,
         checkpoint_replay: bool = NotProvided,
@@ -217,6 +219,10 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 fractional: 0.5 = two updates per episode).
             target_update_interval: Episodes between target-network copies.
             team_reward: "mean" or "sum" over agents of their rewards.
+            reward_scale: Factor on the team reward in the TD targets only (the
+                reported returns stay the env's); pymarl's SMAC setting scales a
+                battle's reward to at most 20 and JaxMARL's Q-learning baselines
+                multiply SMAX's by ``REW_SCALE``. Default 1.0.
             time_limit_terminal: Treat an episode cut by the env's time limit
                 (truncated) as terminal: no bootstrap from its last state. Default
                 False (bootstrap, as pymarl / EPyMARL). For tasks whose observation
@@ -253,6 +259,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             "episodes_per_update": episodes_per_update,
             "target_update_interval": target_update_interval,
             "team_reward": team_reward,
+            "reward_scale": reward_scale,
             "time_limit_terminal": time_limit_terminal,
             "obs_last_action": obs_last_action,
             "checkpoint_replay": checkpoint_replay,
@@ -335,6 +342,16 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             raise ValueError(
                 "time_limit_terminal must be True or False, got "
                 f"{self.time_limit_terminal!r}"
+            )
+        scale = self.reward_scale
+        if (
+            isinstance(scale, bool)
+            or not isinstance(scale, int | float)
+            or not math.isfinite(scale)
+            or scale <= 0
+        ):
+            raise ValueError(
+                f"reward_scale must be a finite number > 0, got {scale!r}"
             )
         if self.team_reward not in TEAM_REWARDS:
             raise ValueError(
@@ -589,6 +606,7 @@ class QMIX(Algorithm):
             batch = build_train_batch(
                 self.replay.sample(config.train_batch_episodes),
                 time_limit_terminal=config.time_limit_terminal,
+                reward_scale=config.reward_scale,
             )
         with self.metrics.log_time((TIMERS, LEARNER_UPDATE_TIMER)):
             learner_results = self.learner_group.update(

@@ -28,9 +28,14 @@ _STATE_KEY = "qmix_learner"
 
 
 def build_train_batch(
-    sample: dict[str, np.ndarray], *, time_limit_terminal: bool = False
+    sample: dict[str, np.ndarray],
+    *,
+    time_limit_terminal: bool = False,
+    reward_scale: float = 1.0,
 ) -> MultiAgentBatch:
     """The learner's joint train batch from ``EpisodeReplayBuffer.sample()``.
+
+    ``reward_scale`` multiplies the team rewards (QMIX's ``reward_scale``).
 
     With ``time_limit_terminal`` the last step of every episode counts as terminal
     (truncated ones too: no bootstrap from their final state).
@@ -50,7 +55,11 @@ def build_train_batch(
     data: dict[str, Any] = {
         Columns.OBS: {C.OBS_KEY: sample[R.OBS], C.ACTION_MASK_KEY: sample[R.AVAIL]},
         Columns.ACTIONS: sample[R.ACTIONS],
-        Columns.REWARDS: sample[R.REWARD],
+        Columns.REWARDS: (
+            sample[R.REWARD]
+            if reward_scale == 1.0
+            else (sample[R.REWARD] * np.float32(reward_scale))
+        ),
         Columns.TERMINATEDS: terminated,
         Columns.LOSS_MASK: sample[R.FILLED],
     }

@@ -63,6 +63,8 @@ def test_mixer_must_be_a_mixer_class():
         ({"td_lambda": 1.5}, r"td_lambda must be a number in \[0.0, 1.0\]"),
         ({"episodes_per_update": 0}, "episodes_per_update must be a number > 0"),
         ({"team_reward": "max"}, "team_reward must be one of"),
+        ({"reward_scale": 0}, "reward_scale must be a finite number > 0, got 0"),
+        ({"reward_scale": float("inf")}, "reward_scale must be a finite number > 0"),
         ({"time_limit_terminal": "yes"}, "time_limit_terminal must be True or False"),
     ],
 )

@@ -65,6 +65,24 @@ def test_train_batch_time_limit_terminal(time_limit_terminal):
     np.testing.assert_array_equal(sample[R.TERMINATED], before)  # Not modified.
 
 
+def test_train_batch_reward_scale_scales_only_the_rewards():
+    from ray.rllib.core.columns import Columns
+
+    from rsp_rllib.algorithms.qmix import build_train_batch
+
+    buf = EpisodeReplayBuffer(10, seed=0)
+    buf.add([episode(3, terminated=True), episode(5)])
+    sample = buf.sample(2)
+    before = sample[R.REWARD].copy()
+    plain = build_train_batch(sample).policy_batches[C.SHARED_MODULE_ID]
+    scaled = build_train_batch(sample, reward_scale=10.0)
+    scaled = scaled.policy_batches[C.SHARED_MODULE_ID]
+    np.testing.assert_allclose(scaled[Columns.REWARDS], 10.0 * plain[Columns.REWARDS])
+    assert scaled[Columns.REWARDS].dtype == np.float32
+    np.testing.assert_array_equal(scaled[Columns.ACTIONS], plain[Columns.ACTIONS])
+    np.testing.assert_array_equal(sample[R.REWARD], before)  # Not modified.
+
+
 def test_team_reward_sum_and_no_alive_mask_when_all_alive():
     buf = EpisodeReplayBuffer(4, team_reward="sum")
     buf.add([episode(2)])
