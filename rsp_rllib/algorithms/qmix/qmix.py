@@ -350,9 +350,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             or not math.isfinite(scale)
             or scale <= 0
         ):
-            raise ValueError(
-                f"reward_scale must be a finite number > 0, got {scale!r}"
-            )
+            raise ValueError(f"reward_scale must be a finite number > 0, got {scale!r}")
         if self.team_reward not in TEAM_REWARDS:
             raise ValueError(
                 f"team_reward must be one of {TEAM_REWARDS}, got {self.team_reward!r}"
