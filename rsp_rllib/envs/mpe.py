@@ -36,7 +36,13 @@ def simple_spread(env_config: dict[str, Any]) -> ParallelEnv:
 
     Returns:
         ``mpe2.simple_spread_v3.parallel_env(N=..., local_ratio=...,
-        max_cycles=..., continuous_actions=False)``.
+        max_cycles=..., continuous_actions=False)`` without its two checking
+        wrappers: PettingZoo's ``aec_to_parallel`` of the ``raw_env``. The
+        order-enforcing and action-bounds wrappers are a large share of a step's
+        time (results/bench/mpe_wrapper_cost.md);
+        :class:`~rsp_rllib.envs.RSPMultiAgentEnv` resets before stepping and
+        rejects actions outside the action space itself. Same observations,
+        rewards and seeding (tested).
 
     Raises:
         ValueError: If ``env_config`` has a key other than the accepted ones.
@@ -51,4 +57,6 @@ def simple_spread(env_config: dict[str, Any]) -> ParallelEnv:
             "Multi-Agent Particle Environments moved from pettingzoo.mpe to the "
             "separate mpe2 package.)"
         ) from err
-    return simple_spread_v3.parallel_env(**kwargs, continuous_actions=False)
+    from pettingzoo.utils.conversions import aec_to_parallel
+
+    return aec_to_parallel(simple_spread_v3.raw_env(**kwargs, continuous_actions=False))

@@ -491,7 +491,8 @@ class RSPMultiAgentEnv(MultiAgentEnv):
             ``INFO_WON_KEY``).
 
         Raises:
-            ValueError: If ``action_dict`` has an agent that is not live, or (with
+            ValueError: If ``action_dict`` has an agent that is not live or an
+                action outside its agent's ``Discrete`` space, or (with
                 ``nonfinite="raise"``) an observation, state or reward is NaN / inf.
         """
         if not self._live.issuperset(action_dict):
@@ -500,6 +501,13 @@ class RSPMultiAgentEnv(MultiAgentEnv):
                 f"Actions for unknown or finished agent(s) {bad}; live agents: "
                 f"{self.agents}."
             )
+        sizes = self.n_actions_per_agent
+        for agent, action in action_dict.items():
+            if not 0 <= action < sizes[agent]:
+                raise ValueError(
+                    f"action {action!r} of {agent!r} is outside its action space "
+                    f"Discrete({sizes[agent]})"
+                )
         raw_obs, rew, term, trunc, infos = self.raw_env.step(action_dict)
         self.episode_step += 1
         finished = self._finished

@@ -358,3 +358,34 @@ def test_mpe_simple_spread() -> None:
     assert truncs[ALL] and not terms[ALL]
     assert all(type(r) is float for r in rewards.values())
     assert env.agents == []
+
+
+def test_mpe_simple_spread_is_mpe2s_parallel_env_step_for_step() -> None:
+    # The factory leaves out PettingZoo's checking wrappers; the episodes are the
+    # same as mpe2's own parallel_env for the same seed and actions.
+    from mpe2 import simple_spread_v3
+
+    ours = RSPMultiAgentEnv({"env": "mpe/simple_spread"}).raw_env
+    theirs = simple_spread_v3.parallel_env(
+        N=3, local_ratio=0.5, max_cycles=25, continuous_actions=False
+    )
+    rng = np.random.default_rng(0)
+    for seed in (0, 1):
+        a, b = ours.reset(seed=seed), theirs.reset(seed=seed)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_equal(x, y)
+        while theirs.agents:
+            actions = {agent: int(rng.integers(5)) for agent in theirs.agents}
+            for x, y in zip(ours.step(actions), theirs.step(actions), strict=True):
+                np.testing.assert_equal(x, y)
+            np.testing.assert_array_equal(ours.state(), theirs.state())
+        assert ours.agents == []
+
+
+def test_action_outside_the_action_space_is_an_error() -> None:
+    env = RSPMultiAgentEnv({"env": "mpe/simple_spread"})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action 5 of 'agent_1' is outside .*5"):
+        env.step({"agent_0": 0, "agent_1": 5, "agent_2": 0})
+    with pytest.raises(ValueError, match="action -1 of 'agent_0'"):
+        env.step({"agent_0": -1, "agent_1": 0, "agent_2": 0})
