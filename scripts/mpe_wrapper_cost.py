@@ -53,7 +53,7 @@ def main() -> None:
         rows.append((r, a, b, b / a))
         print(f"round {r}: parallel_env {a:.0f}/s, ours {b:.0f}/s, {b / a:.2f}x")
     lines = [
-        "# MPE simple_spread: PettingZoo's checking wrappers (env steps/s, one process)",
+        "# MPE simple_spread: cost of PettingZoo's checking wrappers (env steps/s)",
         "",
         f"{datetime.date.today().isoformat()}, `python scripts/mpe_wrapper_cost.py` "
         f"({args.steps} steps per measurement, random actions, `state()` every step).",
