@@ -23,6 +23,24 @@ def local_ray():
         ray.shutdown()
 
 
+@pytest.fixture(scope="session", autouse=True)
+def no_empty_folders_left_in_ray_results():
+    """Removes the empty folders this session's tests left in ``~/ray_results``
+    (Tune's ``Trainable`` makes one for every algorithm built outside Tune; tests
+    stop theirs with ``algo.stop()``). Only new, empty folders are touched."""
+    from pathlib import Path
+
+    root = Path("~/ray_results").expanduser()
+    before = set(os.listdir(root)) if root.is_dir() else set()
+    yield
+    if not root.is_dir():
+        return
+    for name in set(os.listdir(root)) - before:
+        path = root / name
+        if path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+
+
 @pytest.fixture(scope="module")
 def ray_start():
     """Starts Ray with 2 CPUs for one test module and always shuts it down."""

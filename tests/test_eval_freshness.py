@@ -129,3 +129,27 @@ def test_evaluation_episodes_is_zero_before_any_evaluation(ray_start):
         assert not math.isnan(evaluation_episodes(algo))
     finally:
         algo.stop()
+
+
+def test_stop_algorithm_leaves_no_empty_folder_in_ray_results(ray_start):
+    import os
+    import shutil
+
+    from rsp_rllib.experiments.iteration import stop_algorithm
+
+    opts = TrialOptions(num_env_runners=0)
+    algo = build_config(algo="mappo", env=TASK, seed=0, options=opts).build_algo()
+    logdir = algo.logdir  # Tune's Trainable made it under ~/ray_results.
+    assert os.path.isdir(logdir) and not os.listdir(logdir)
+    stop_algorithm(algo)
+    assert not os.path.exists(logdir)
+    # A folder something was written to is kept.
+    algo = build_config(algo="mappo", env=TASK, seed=0, options=opts).build_algo()
+    logdir = algo.logdir
+    try:
+        with open(os.path.join(logdir, "kept.txt"), "w") as f:
+            f.write("x")
+        stop_algorithm(algo)
+        assert os.path.isfile(os.path.join(logdir, "kept.txt"))
+    finally:
+        shutil.rmtree(logdir, ignore_errors=True)

@@ -31,6 +31,7 @@ import pandas as pd
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
 from rsp_rllib.experiments.files import atomic_write_bytes, atomic_write_parquet
+from rsp_rllib.experiments.iteration import stop_algorithm
 
 THROUGHPUT_TASKS = ("mpe/simple_spread", "builtin/distinct_roles")
 LEARNING_TASKS = ("builtin/distinct_roles", "builtin/same_action")
@@ -163,7 +164,7 @@ def throughput(
                     steps[key] += result["env_runners"]["num_env_steps_sampled"]
                     learned[key] += _learned(result)
             for algo in built.values():
-                algo.stop()
+                stop_algorithm(algo)
             for name, path in built:
                 key = (name, path)
                 sps = steps[key] / secs[key]

@@ -26,7 +26,9 @@ harness's own loop or Tune calls it:
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import time
 from typing import Any
 
@@ -171,6 +173,25 @@ def progress_line(
         f"T {f('rsp_pref_target_mean')} | "
         f"ETA {eta_s:5.0f}s"
     )
+
+
+def stop_algorithm(algorithm: Any) -> None:
+    """Stops ``algorithm`` and removes the log directory that Tune's ``Trainable``
+    made for it under ``~/ray_results`` when it was built outside Tune, if the run
+    left it empty (the new API stack writes nothing there): one empty folder per
+    run otherwise piles up in the user's home. A Tune trial's directory holds its
+    files and is never touched."""
+    from ray.train.constants import DEFAULT_STORAGE_PATH
+
+    logdir = getattr(algorithm, "logdir", None)
+    try:
+        algorithm.stop()
+    finally:
+        if logdir and os.path.dirname(os.path.abspath(logdir)) == os.path.abspath(
+            DEFAULT_STORAGE_PATH
+        ):
+            with contextlib.suppress(OSError):  # Not empty, or gone already.
+                os.rmdir(logdir)
 
 
 class TrialResultHook:

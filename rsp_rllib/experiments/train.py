@@ -23,6 +23,7 @@ from rsp_rllib.experiments.iteration import (
     TrialResultHook,
     flatten_result,
     progress_line,
+    stop_algorithm,
 )
 from rsp_rllib.experiments.run_spec import TrialOptions
 
@@ -337,7 +338,7 @@ class _Run:
         try:
             self._iterate(algorithm, rows, progress)
         finally:
-            algorithm.stop()
+            stop_algorithm(algorithm)
             if progress is not None:
                 progress.close()
         summary = self._summary(config, rows)
