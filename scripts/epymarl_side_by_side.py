@@ -179,6 +179,11 @@ def _label(r: dict) -> str:
     return "rsp_rllib" + (f" ({r['tag']})" if r.get("tag") else "")
 
 
+def _side_order(side: str) -> tuple[int, str]:
+    """EPyMARL, then this project's defaults, then its tagged runs by name."""
+    return (0 if side == "EPyMARL" else 1 if side == "rsp_rllib" else 2, side)
+
+
 def table(out: Path, eval_every: int) -> pd.DataFrame:
     records = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
     if not records:
@@ -220,7 +225,7 @@ def markdown(df: pd.DataFrame, eval_every: int) -> str:
     ]
     for algo, part in df.groupby("algo", sort=False):
         lines += [f"## {algo.upper()}", ""]
-        sides = list(dict.fromkeys(part["side"]))
+        sides = sorted(dict.fromkeys(part["side"]), key=_side_order)
         base = part[part["side"] == "EPyMARL"]["env_steps_per_s"].mean()
         header = ["measure", *sides]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -258,7 +263,8 @@ def plot(df: pd.DataFrame, path: Path) -> None:
     steps = sorted(c for c in df.columns if isinstance(c, int))
     for ax, algo in zip(axes[0], algos, strict=True):
         part = df[df["algo"] == algo]
-        for side, runs in part.groupby("side", sort=False):
+        for side in sorted(dict.fromkeys(part["side"]), key=_side_order):
+            runs = part[part["side"] == side]
             curve = runs[steps].astype(float)
             mean, std = curve.mean(), curve.std(ddof=0).fillna(0.0)
             ax.plot(steps, mean, label=f"{side} ({len(runs)} seeds)")
