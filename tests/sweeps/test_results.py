@@ -169,3 +169,20 @@ def test_trial_rows_drop_repeated_evaluations(tmp_path):
     )
     got = [r["eval_episode_return_mean"] for r in trial_rows(result)]
     assert got == [None, 20.0, None, 21.0]
+
+
+def test_a_partition_written_before_a_metric_was_added_reads_it_as_missing(tmp_path):
+    # A partition of an older version (without eval_time_s) beside a new one.
+    root = tmp_path / "rsp_results"
+    write_results(_frame(2, eval_time_s=1.5), str(root), "new")
+    old = root / "sweep=old"
+    old.mkdir()
+    pd.read_parquet(root / "sweep=new" / "data.parquet").drop(
+        columns=["eval_time_s"]
+    ).to_parquet(old / "data.parquet")
+    df = read_results(str(root))
+    assert set(COLUMNS) | {"sweep"} == set(df.columns)
+    assert df[df["sweep"] == "old"]["eval_time_s"].isna().all()
+    assert df[df["sweep"] == "new"]["eval_time_s"].eq(1.5).all()
+    alone = read_results(str(old))
+    assert alone["eval_time_s"].isna().all() and len(alone) == 2

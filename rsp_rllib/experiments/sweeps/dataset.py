@@ -64,6 +64,7 @@ METRIC_FIELDS = [
     "eval_rsa_mean",
     "eval_win_rate",
     "eval_num_episodes",
+    "eval_time_s",
     *LEARNER_STATS,
     "rsp_pref_loss",
     "rsp_gate_mean",
@@ -149,7 +150,7 @@ def read_results(path: str, *, strict: bool = False) -> pd.DataFrame:
             )
         df = pd.read_parquet(path)
         df[PARTITION] = df[PARTITION].astype(str)
-        return df
+        return _with_every_metric(df)
     frames, skipped = [], []
     for name, file in parts:
         try:
@@ -173,4 +174,13 @@ def read_results(path: str, *, strict: bool = False) -> pd.DataFrame:
         raise ValueError(f"no readable results file under {path}")
     df = pd.concat(frames, ignore_index=True)
     df[PARTITION] = df[PARTITION].astype(str)
+    return _with_every_metric(df)
+
+
+def _with_every_metric(df: pd.DataFrame) -> pd.DataFrame:
+    """Metrics added to the schema after a partition was written read as missing
+    (NaN), so old and new partitions read alike."""
+    absent = [m for m in METRIC_FIELDS if m not in df.columns]
+    if absent:
+        df = df.assign(**dict.fromkeys(absent, float("nan")))
     return df
