@@ -438,8 +438,9 @@ def test_cli_settings_rllib_rejects_together_exit_2_before_ray(capsys):
     argv = ["train", "--algo", "mappo", "--env", "builtin/same_action",
             "--num-env-runners", "0", "--set", "train_batch_size_per_learner=250",
             "rollout_fragment_length=7"]  # fmt: skip
+    was_running = ray.is_initialized()
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "rsp-rllib: error: the run's settings do not fit together" in err
     assert "total_train_batch_size" in err and "Traceback" not in err
-    assert not ray.is_initialized()
+    assert ray.is_initialized() == was_running  # Started nothing, or shut it down.

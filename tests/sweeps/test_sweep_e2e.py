@@ -128,7 +128,8 @@ def test_sweep_settings_rllib_rejects_together_exit_2(capsys, tmp_path):
             "builtin/same_action", "--num-cpus", "1", "--num-env-runners", "0",
             "--storage", str(tmp_path), "--set", "train_batch_size_per_learner=250",
             "rollout_fragment_length=7"]  # fmt: skip
+    was_running = ray.is_initialized()
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "rsp-rllib sweep: error: the run's settings do not fit together" in err
-    assert not ray.is_initialized()
+    assert ray.is_initialized() == was_running  # Started nothing, or shut it down.
