@@ -430,17 +430,19 @@ def test_env_without_state_gets_concatenated_observations_not_an_error():
         assert global_state_source(config) == "concatenated observations"
 
 
-def test_cli_settings_rllib_rejects_together_exit_2_before_ray(capsys):
+def test_cli_settings_rllib_rejects_together_exit_2_before_ray(capsys, monkeypatch):
     # A batch size the env runners' whole-episode fragments cannot fill: RLlib's
     # validation error, as one line, before Ray starts (no traceback).
-    import ray
+    import rsp_rllib.experiments.train as train
 
+    def no_ray(config):
+        raise AssertionError("Ray was started before the settings were checked")
+
+    monkeypatch.setattr(train, "_init_ray", no_ray)
     argv = ["train", "--algo", "mappo", "--env", "builtin/same_action",
             "--num-env-runners", "0", "--set", "train_batch_size_per_learner=250",
             "rollout_fragment_length=7"]  # fmt: skip
-    was_running = ray.is_initialized()
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "rsp-rllib: error: the run's settings do not fit together" in err
     assert "total_train_batch_size" in err and "Traceback" not in err
-    assert ray.is_initialized() == was_running  # Started nothing, or shut it down.
