@@ -1,0 +1,58 @@
+"""scripts/epymarl_side_by_side.py's table from canned run files (no EPyMARL needed)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "epymarl_side_by_side.py"
+
+
+@pytest.fixture(scope="module")
+def sbs():
+    spec = importlib.util.spec_from_file_location("epymarl_side_by_side", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _run(out: Path, side: str, seed: int, sps: float, evals, tag=None) -> None:
+    record = {"side": side, "algo": "mappo", "seed": seed, "budget": 50_000,
+              "env_steps_per_s": sps, "test_episodes": 32, "evals": evals,
+              "tag": tag}  # fmt: skip
+    runs = out / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    (runs / f"{side}-mappo{'-' + tag if tag else ''}-s{seed}.json").write_text(
+        json.dumps(record)
+    )
+
+
+def test_interpolation_inside_and_outside_the_evaluations(sbs):
+    evals = [[0, -30.0], [20_000, -20.0], [40_000, -10.0]]
+    assert sbs._at(evals, 10_000) == pytest.approx(-25.0)
+    assert sbs._at(evals, 40_000) == pytest.approx(-10.0)
+    assert sbs._at(evals, 50_000) is None  # Past the last evaluation: no guess.
+
+
+def test_table_means_over_seeds_and_ratio_to_epymarl(sbs, tmp_path):
+    for seed, (a, b) in enumerate([(-20.0, -22.0), (-22.0, -24.0)]):
+        _run(tmp_path, "epymarl", seed, 400.0, [[0, -30.0], [50_000, a]])
+        _run(tmp_path, "ours", seed, 1000.0, [[0, -30.0], [50_000, b]])
+    _run(tmp_path, "ours", 0, 900.0, [[0, -30.0], [50_000, -19.0]], tag="b500")
+    df = sbs.table(tmp_path, 25_000)
+    assert sorted(df["side"].unique()) == ["EPyMARL", "rsp_rllib", "rsp_rllib (b500)"]
+    md = sbs.markdown(df, 25_000)
+    header = next(line for line in md.splitlines() if line.startswith("| measure"))
+    assert header == "| measure | EPyMARL | rsp_rllib | rsp_rllib (b500) |"
+    assert "| training env steps/s | 400 +- 0 (2) | 1000 +- 0 (2) (2.50x) |" in md
+    # At 50k: EPyMARL -21 +- 1, ours -23 +- 1 (2 seeds each), b500 one seed.
+    assert "| greedy return at 50k | -21.00 +- 1.00 (2) | -23.00 +- 1.00 (2) |" in md
+    assert (tmp_path / "side_by_side.csv").is_file()
+
+
+def test_bad_steps_argument_is_named(sbs):
+    with pytest.raises(Exception, match="--steps 'qmix=x': expected ALGO=N"):
+        sbs._steps(["qmix=x"])
