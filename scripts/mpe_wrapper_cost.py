@@ -57,8 +57,8 @@ def main() -> None:
         "",
         f"{datetime.date.today().isoformat()}, `python scripts/mpe_wrapper_cost.py` "
         f"({args.steps} steps per measurement, random actions, `state()` every step).",
-        *([args.note, ""] if args.note else []),
         "",
+        *([args.note, ""] if args.note else []),
         "| round | mpe2 parallel_env | rsp_rllib mpe/simple_spread | ratio |",
         "|---|---|---|---|",
         *(f"| {r} | {a:.0f} | {b:.0f} | {q:.2f}x |" for r, a, b, q in rows),
