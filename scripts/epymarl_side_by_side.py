@@ -23,7 +23,7 @@ runners' calls; this project: the run's ``train_time_s`` less ``eval_time_s``);
 greedy return is per agent (EPyMARL's summed team return / 3), read at every
 multiple of ``--eval-every`` by linear interpolation of each run's evaluations.
 
-Each run writes ``OUT/runs/<side>-<algo>[-TAG]-s<seed>.json`` (atomically) and is
+Each run writes ``OUT/run_records/<side>-<algo>[-TAG]-s<seed>.json`` (atomically) and is
 skipped when that file exists, so the bench resumes after an interruption.
 ``--tag NAME --set KEY=VALUE ...`` runs this project with config overrides under
 its own name (EPyMARL's runs are shared). Writes ``OUT/side_by_side.md`` /
@@ -54,6 +54,8 @@ EPISODE_STEPS = 25
 TEST_EPISODES = 32
 DEFAULT_STEPS = {"qmix": 200_000, "mappo": 500_000}
 LAUNCHER = Path(__file__).with_name("epymarl_launch.py")
+#: OUT's folder of one JSON per run (not "runs/": the repo ignores run folders).
+RECORDS = "run_records"
 
 
 def _env() -> dict[str, str]:
@@ -123,8 +125,9 @@ def _one(args, side: str, algo: str, seed: int, steps: int, path: Path) -> None:
             stats = Path(tmp) / "stats.json"
             cmd = _run_epymarl(args, algo, seed, steps, stats)
             record = _epymarl_record(stats)
-            cmd = ["EPYMARL_PYTHON", *cmd[1:]]
+            cmd = ["EPYMARL_PYTHON", "scripts/epymarl_launch.py", *cmd[2:]]
             cmd[cmd.index("--epymarl") + 1] = "CHECKOUT"
+            cmd[cmd.index("--stats") + 1] = "STATS.json"
         else:
             cmd = _run_ours(args, algo, seed, steps, Path(tmp) / "run")
             record = _our_record(Path(tmp) / "run")
@@ -151,7 +154,7 @@ def _run_name(side: str, algo: str, seed: int, tag: str | None) -> str:
 
 
 def run_all(args) -> None:
-    runs = Path(args.out) / "runs"
+    runs = Path(args.out) / RECORDS
     runs.mkdir(parents=True, exist_ok=True)
     for k, seed in enumerate(range(args.first_seed, args.first_seed + args.seeds)):
         for algo in args.algos:
@@ -185,9 +188,10 @@ def _side_order(side: str) -> tuple[int, str]:
 
 
 def table(out: Path, eval_every: int) -> pd.DataFrame:
-    records = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+    files = sorted((out / RECORDS).glob("*.json"))
+    records = [json.loads(p.read_text()) for p in files]
     if not records:
-        raise SystemExit(f"no runs in {out / 'runs'}")
+        raise SystemExit(f"no runs in {out / RECORDS}")
     rows = []
     for r in records:
         row = {

@@ -23,7 +23,7 @@ def _run(out: Path, side: str, seed: int, sps: float, evals, tag=None) -> None:
     record = {"side": side, "algo": "mappo", "seed": seed, "budget": 50_000,
               "env_steps_per_s": sps, "test_episodes": 32, "evals": evals,
               "tag": tag}  # fmt: skip
-    runs = out / "runs"
+    runs = out / "run_records"
     runs.mkdir(parents=True, exist_ok=True)
     (runs / f"{side}-mappo{'-' + tag if tag else ''}-s{seed}.json").write_text(
         json.dumps(record)
