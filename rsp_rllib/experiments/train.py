@@ -38,8 +38,6 @@ def validated(config: Any) -> Any:
     :class:`SettingsError` that says so (the CLIs print it as one line)."""
     try:
         config.validate()
-    except SettingsError:
-        raise
     except ValueError as err:
         raise SettingsError(f"the run's settings do not fit together: {err}") from err
     return config
