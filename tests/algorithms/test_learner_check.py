@@ -1,0 +1,64 @@
+"""The learner check (``rsp_rllib.experiments.learner_check``): the same batch
+through two learner groups gives the same losses and update; the GPU learner
+against the CPU one where an accelerator exists."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from rsp_rllib import constants as C
+from rsp_rllib.experiments import learner_check
+from rsp_rllib.experiments.train import build_config
+
+NO_CUDA = "no CUDA device here: the GPU learner's check runs where one is lent"
+
+
+@pytest.mark.parametrize("algo", ["mappo-rsp", "qmix-rsp"])
+def test_two_cpu_learners_agree_exactly_on_one_batch(ray_start, algo):
+    c = learner_check.check(
+        algo,
+        "builtin/distinct_roles",
+        "cpu",
+        updates=1,
+        rounds=1,
+        progress=lambda line: None,
+    )
+    base = algo.split("-")[0]
+    keys = {f"shared/{k}" for k in learner_check.LOSS_KEYS[base]}
+    keys.add(f"shared/{C.PREF_LOSS}")
+    assert keys <= set(c.losses_a), c.losses_a
+    assert c.losses_a == c.losses_b
+    assert c.max_loss_rel_diff == 0.0
+    assert c.max_weight_diff == 0.0 and c.max_weight > 0
+    assert len(c.seconds_a) == len(c.seconds_b) == 1
+    assert c.batch_env_steps > 0
+    text = learner_check.report([c], updates=1, command="x", note="")
+    assert f"shared/{C.PREF_LOSS}" in text and "| cpu |" in text
+
+
+def test_an_unknown_comparison_is_named():
+    config = build_config(algo="mappo", env="builtin/same_action", seed=0)
+    with pytest.raises(ValueError, match="'tpu'"):
+        learner_check.learner_config(config, "tpu")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
+def test_gpu_comparison_without_a_device_is_a_clear_error(capsys):
+    assert learner_check.main(["--compare", "gpu", "--algos", "mappo"]) == 2
+    assert "no CUDA device" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason=NO_CUDA)
+@pytest.mark.parametrize("algo", ["mappo-rsp", "qmix-rsp"])
+def test_gpu_learner_matches_the_cpu_learner(ray_start, algo):
+    c = learner_check.check(
+        algo,
+        "builtin/distinct_roles",
+        "gpu",
+        updates=1,
+        rounds=1,
+        progress=lambda line: None,
+    )
+    assert c.max_loss_rel_diff < 1e-4, (c.losses_a, c.losses_b)
+    assert c.max_weight_diff < 1e-4 * max(1.0, c.max_weight)
