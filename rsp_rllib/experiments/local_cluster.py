@@ -135,11 +135,15 @@ class LocalCluster:
         workdir: Where the nodes' logs go.
         head_cpus: CPUs of the head (0: trials and env runners go to workers only).
         workers: ``(name, num_cpus)`` of each worker node.
+        resources: Custom resources of worker nodes beyond their name's, by node
+            name (e.g. one that several nodes share, so that env runners asking
+            for it spread one per node).
     """
 
     workdir: Path
     head_cpus: int = 0
     workers: tuple[tuple[str, int], ...] = (("worker_a", 1), ("worker_b", 1))
+    resources: dict[str, dict[str, float]] = field(default_factory=dict)
     token: str = field(default_factory=lambda: secrets.token_hex(16))
     nodes: list[Node] = field(default_factory=list)
     gcs_port: int = 0
@@ -230,7 +234,7 @@ class LocalCluster:
             node = Node(
                 name,
                 cpus,
-                {name: 1.0},
+                {name: 1.0, **self.resources.get(name, {})},
                 private_ray_tmpdir(),
                 self.workdir / f"{name}.log",
             )
