@@ -285,6 +285,8 @@ def test_smax_dead_agents_are_masked(ray_start):
         ),
         (lambda c: c.value_function(clip=float("nan")), "value clip must be a finite"),
         (lambda c: c.value_function(huber_delta=-1.0), "huber_delta must be a finite"),
+        (lambda c: c.network(max_seq_len=True), "max_seq_len must be an int >= 1"),
+        (lambda c: c.network(max_seq_len=0), "max_seq_len must be an int >= 1"),
     ],
 )
 def test_bad_settings_are_named(build, match):

@@ -9,7 +9,6 @@ actor for RSP's revised shared policy and adds beta * L_pre to the loss.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from ray.rllib.algorithms.algorithm_config import NotProvided
@@ -164,11 +163,8 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
                 raise ValueError(f"trunk must be 'mlp' or 'gru', got {trunk!r}")
             self.trunk = trunk
         if max_seq_len is not NotProvided:
-            if not (isinstance(max_seq_len, int) and max_seq_len >= 1):
-                raise ValueError(
-                    f"max_seq_len must be an int >= 1, got {max_seq_len!r}"
-                )
-            self.max_seq_len = max_seq_len
+            check_int("max_seq_len", max_seq_len, 1)
+            self.max_seq_len = int(max_seq_len)
         if value_norm is not NotProvided:
             self.value_norm = bool(value_norm)
         return self
@@ -198,16 +194,11 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
                 raise ValueError(f"value loss must be 'mse' or 'huber', got {loss!r}")
             self.value_loss = loss
         if clip is not NotProvided:
-            if clip is not None and not (_finite(clip) and clip > 0):
-                raise ValueError(
-                    f"value clip must be a finite number > 0 or None, got {clip!r}"
-                )
+            if clip is not None:
+                check_positive("value clip", clip)
             self.value_clip = None if clip is None else float(clip)
         if huber_delta is not NotProvided:
-            if not (_finite(huber_delta) and huber_delta > 0):
-                raise ValueError(
-                    f"huber_delta must be a finite number > 0, got {huber_delta!r}"
-                )
+            check_positive("huber_delta", huber_delta)
             self.huber_delta = float(huber_delta)
         return self
 
@@ -338,10 +329,6 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         """Whether the learner runs rMAPPO's value loss / death masking (and
         ``MAPPOAdvantages`` instead of RLlib's GAE piece)."""
         return bool(self.death_masking or self.value_loss != "mse" or self.value_clip)
-
-
-def _finite(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 class MAPPO(PPO):
