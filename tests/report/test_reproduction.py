@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from rsp_rllib.experiments.report.reproduction import (
+    ABLATIONS,
     CLAIMS,
     RUN_COLUMNS,
     check_one_setting,
@@ -121,3 +122,35 @@ def test_written_files_and_mixed_betas(tmp_path):
     mixed.loc[first, "beta"] = 1.0  # One seed with another beta.
     with pytest.raises(ValueError, match="several betas"):
         check_one_setting(mixed)
+
+
+def test_ablations_get_a_figure_of_their_own(tmp_path):
+    algos = ["mappo", "mappo-rsp", "mappo-rsp-nopref", "mappo-rsp-nogate"]
+    df = _dataset(
+        dict.fromkeys(algos, 0.5), dict.fromkeys(algos, 0.6), dict.fromkeys(algos, 0.01)
+    )
+    df = df[df["task"] == "smax/smacv2_5_units"]
+    write_results(df, str(tmp_path / "data"), "repro")
+    files = write_reproduction(str(tmp_path / "data"), tmp_path / "out")
+    names = {p.name for p in files}
+    assert {
+        "smax_smacv2_5_units_curves.png",
+        "smax_smacv2_5_units_ablation_curves.png",
+    } <= names
+    from rsp_rllib.experiments.report import reproduction
+
+    figs = {
+        p.name: set(rows["algo"])
+        for p, rows, _ in reproduction._figures(df, tmp_path, "smax/smacv2_5_units")
+    }
+    assert figs["smax_smacv2_5_units_curves.png"] == {"mappo", "mappo-rsp"}
+    assert figs["smax_smacv2_5_units_ablation_curves.png"] == {
+        "mappo-rsp",
+        *ABLATIONS["mappo-rsp"],
+    }
+    # Without ablation runs: the main figure only.
+    main_only = df[df["algo"].isin(["mappo", "mappo-rsp"])]
+    assert [
+        p.name
+        for p, _, _ in reproduction._figures(main_only, tmp_path, "smax/smacv2_5_units")
+    ] == ["smax_smacv2_5_units_curves.png"]

@@ -6,7 +6,9 @@ reads a results dataset (``rsp-rllib sweep ... --results RESULTS``) and writes
 
 * ``runs.csv``: one row per finished run (``RUN_COLUMNS``);
 * ``<task>_curves.png`` / ``.pdf``: RSA during training and the greedy win rate
-  (or return) per algorithm, mean and bootstrap 95% CI over seeds;
+  (or return) per algorithm, mean and bootstrap 95% CI over seeds (the bases and
+  their RSP variants); ``<task>_ablation_curves.png`` / ``.pdf`` the same for
+  each RSP variant and its ablations (claim 3), where those runs exist;
 * ``claims.md``: each claim of the paper (``../shared`` spec RSP.md, "The paper's
   claims") next to what the data says, with a verdict computed from the data:
   "holds", "does not hold" or "cannot tell" (too few seeds, runs missing, or the
@@ -272,6 +274,21 @@ def claims(runs: pd.DataFrame, smax_tasks, grf_tasks) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["claim", "task", "base", "measured", "verdict"])
 
 
+def _figures(rows: pd.DataFrame, out: Path, task: str):
+    """The figures of one task: ``<task>_curves`` (the bases and their RSP
+    variants) and, where ablation runs exist, ``<task>_ablation_curves`` (each RSP
+    variant with its ablations); algorithms of neither kind go with the main
+    curves. Yields (png path, rows, title)."""
+    name = task.replace("/", "_")
+    ablated = {a for names in ABLATIONS.values() for a in names}
+    main = rows[~rows["algo"].isin(ablated)]
+    if not main.empty:
+        yield out / f"{name}_curves.png", main, task
+    if rows["algo"].isin(ablated).any():
+        abl = rows[rows["algo"].isin(ablated | set(ABLATIONS))]
+        yield out / f"{name}_ablation_curves.png", abl, f"{task}: ablations"
+
+
 def write_reproduction(
     results: str, out_dir: str | Path, *, smax_tasks=None, grf_tasks=None
 ) -> list[Path]:
@@ -289,9 +306,9 @@ def write_reproduction(
     files = [out / "runs.csv"]
     write_bytes(str(files[0]), runs.to_csv(index=False).encode())
     for task in tasks:
-        png = out / f"{task.replace('/', '_')}_curves.png"
-        plot_sweep_curves(df[df["task"] == task], png, task)
-        files += [png, png.with_suffix(".pdf")]
+        for png, rows, title in _figures(df[df["task"] == task], out, task):
+            plot_sweep_curves(rows, png, title)
+            files += [png, png.with_suffix(".pdf")]
     table = claims(runs, smax_tasks, grf_tasks)
     done = runs.groupby(["env", "algo"]).agg(
         seeds=("seed", "nunique"), env_steps=("env_steps", "min")
