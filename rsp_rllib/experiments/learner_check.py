@@ -277,7 +277,7 @@ def report(checks: list[Check], *, updates: int, command: str, note: str) -> str
         "",
         *([note, ""] if note else []),
         "| algo | task | B | batch env steps | loss | A: local CPU | B "
-        "| |A-B| / max(1, |A|) |",
+        "| abs(A - B) / max(1, abs(A)) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for c in checks:
@@ -290,7 +290,8 @@ def report(checks: list[Check], *, updates: int, command: str, note: str) -> str
             )
     lines += [
         "",
-        "| algo | task | B | max |weight A - B| after one update | max |weight| "
+        "| algo | task | B | max abs(weight A - weight B) after one update "
+        "| max abs(weight) "
         "| A: s per update (median) | B: s per update (median) | B speed-up "
         "(median of rounds) |",
         "|---|---|---|---|---|---|---|---|",
@@ -335,12 +336,14 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from rsp_rllib.experiments.files import atomic_write_bytes
+    from rsp_rllib.experiments.train import SettingsError, build_config, validated
 
     torch.set_num_threads(1)
-    try:
-        if args.compare == "gpu":
-            require_accelerator()
-    except NoAcceleratorError as err:
+    try:  # Every setting checked before any work (e.g. QMIX refuses 2 learners).
+        for algo, task in _pairs(args.algos, args.tasks):
+            config = build_config(algo=algo, env=task, seed=0, eval_every_steps=None)
+            validated(learner_config(config, args.compare))
+    except (NoAcceleratorError, SettingsError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     need = 3 if args.compare == "learners-2" else 1

@@ -43,6 +43,22 @@ def test_an_unknown_comparison_is_named():
         learner_check.learner_config(config, "tpu")
 
 
+def test_bad_settings_end_before_ray_starts(capsys, monkeypatch):
+    import ray
+
+    def no_ray(*args, **kwargs):
+        raise AssertionError("Ray was started for settings that cannot run")
+
+    monkeypatch.setattr(ray, "init", no_ray)
+    rc = learner_check.main(
+        ["--compare", "learners-2", "--algos", "qmix", "--tasks", "builtin/same_action"]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and "num_learners" in err, err
+    rc = learner_check.main(["--compare", "cpu", "--tasks", "no/such"])
+    assert rc == 2 and "no/such" in capsys.readouterr().err
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
 def test_gpu_comparison_without_a_device_is_a_clear_error(capsys):
     assert learner_check.main(["--compare", "gpu", "--algos", "mappo"]) == 2
