@@ -154,3 +154,43 @@ def test_ablations_get_a_figure_of_their_own(tmp_path):
         p.name
         for p, _, _ in reproduction._figures(main_only, tmp_path, "smax/smacv2_5_units")
     ] == ["smax_smacv2_5_units_curves.png"]
+
+
+def _ablation_runs(nogate_final: float, nopref_first: float) -> pd.DataFrame:
+    """Full RSP wins 0.6 at both evaluations; no-gate ends at ``nogate_final``;
+    no-pref starts at ``nopref_first`` and ends at 0.6."""
+    algos = ["mappo-rsp", "mappo-rsp-nogate", "mappo-rsp-nopref"]
+    df = _dataset(
+        {"mappo-rsp": 0.6, "mappo-rsp-nogate": nogate_final, "mappo-rsp-nopref": 0.6},
+        dict.fromkeys(algos, 0.5),
+        dict.fromkeys(algos, 0.01),
+    )
+    early = (df["algo"] == "mappo-rsp-nopref") & (df["iteration"] == 2)
+    df.loc[early, "eval_win_rate"] = nopref_first + 0.01 * df.loc[early, "seed"]
+    return runs_table(df[df["task"] == "smax/smacv2_5_units"].assign(sweep="s"))
+
+
+@pytest.mark.parametrize(
+    ("nogate_final", "nopref_first", "verdict"),
+    [
+        (0.2, 0.1, "holds"),
+        (0.2, 0.6, "holds in part (weight network"),
+        (0.6, 0.1, "holds in part (preference loss"),
+        (0.6, 0.6, "cannot tell"),
+        (0.9, 0.1, "does not hold"),
+        (0.2, 0.9, "does not hold"),
+    ],
+)
+def test_claim3_judges_the_gate_by_the_end_and_the_preference_by_the_curve(
+    nogate_final, nopref_first, verdict
+):
+    runs = _ablation_runs(nogate_final, nopref_first)
+    nopref = runs[runs["algo"] == "mappo-rsp-nopref"]
+    assert nopref["eval_win_rate"].tolist() == pytest.approx([0.6, 0.61, 0.62])
+    assert nopref["eval_win_rate_auc"].iloc[0] == pytest.approx(
+        (nopref_first + 0.6) / 2
+    )
+    row = claims(runs, ["smax/smacv2_5_units"], [])
+    got = row[row["base"] == "mappo-rsp"].iloc[0]
+    assert got["verdict"].startswith(verdict), got["verdict"]
+    assert "eval_win_rate_auc" in got["measured"]

@@ -40,6 +40,8 @@ RUN_COLUMNS = [
     "eval_win_rate",
     "eval_return_mean",
     "eval_rsa_mean",
+    "eval_win_rate_auc",
+    "eval_return_auc",
     "rsa_mean_last",
     "rsa_std_over_iters",
     "wall_s",
@@ -64,7 +66,10 @@ ABLATIONS = {
 def runs_table(df: pd.DataFrame) -> pd.DataFrame:
     """One row per finished trial of a results dataset (``RUN_COLUMNS``).
 
-    ``eval_*``: the trial's last greedy evaluation; ``rsa_mean_last``: training RSA
+    ``eval_*``: the trial's last greedy evaluation; ``eval_*_auc``: the mean over
+    all its greedy evaluations (the area under its learning curve per evaluation:
+    higher = learned sooner, what "converges faster" is judged by);
+    ``rsa_mean_last``: training RSA
     of its last iteration; ``rsa_std_over_iters``: the std of training RSA over its
     second half of iterations (how much it moves once training is under way);
     ``wall_s``: Tune's ``time_total_s`` at the end.
@@ -87,6 +92,8 @@ def runs_table(df: pd.DataFrame) -> pd.DataFrame:
                 "eval_win_rate": _get(last_eval, "eval_win_rate"),
                 "eval_return_mean": _get(last_eval, "eval_episode_return_mean"),
                 "eval_rsa_mean": _get(last_eval, "eval_rsa_mean"),
+                "eval_win_rate_auc": _mean(evals, "eval_win_rate"),
+                "eval_return_auc": _mean(evals, "eval_episode_return_mean"),
                 "rsa_mean_last": float(rsa.iloc[-1]) if len(rsa) else math.nan,
                 "rsa_std_over_iters": (
                     float(second_half.std(ddof=0)) if len(second_half) else math.nan
@@ -117,6 +124,11 @@ def _get(row, col: str) -> float:
     if row is None or col not in row or pd.isna(row[col]):
         return math.nan
     return float(row[col])
+
+
+def _mean(rows: pd.DataFrame, col: str) -> float:
+    values = rows[col].dropna() if col in rows else []
+    return float(values.mean()) if len(values) else math.nan
 
 
 def _metric(runs: pd.DataFrame) -> str:
@@ -232,22 +244,36 @@ def _claim2_rows(runs: pd.DataFrame, grf_tasks) -> list[dict]:
     return rows
 
 
+def _claim3_verdict(gate: str, pref: str) -> str:
+    """Claim 3 from its two halves: ``gate`` = the no-gate runs' final greedy
+    metric against the full RSP's, ``pref`` = the no-pref runs' learning-curve
+    mean against the full RSP's (``compare``'s words, ablation against full)."""
+    if "cannot tell" in (gate, pref):
+        return "cannot tell"
+    if "higher" in (gate, pref):
+        return "does not hold"
+    if gate == pref == "lower":
+        return "holds"
+    if gate == "lower":
+        return "holds in part (weight network; preference loss: no difference)"
+    if pref == "lower":
+        return "holds in part (preference loss; weight network: no difference)"
+    return "cannot tell"  # No difference in either half at this budget.
+
+
 def _claim3_rows(runs: pd.DataFrame, smax_tasks) -> list[dict]:
-    """Claim 3 (ablations, first SMAX task): RSP vs no gate / no preference."""
+    """Claim 3 (ablations, first SMAX task): without the weight network the final
+    greedy metric is lower; without the preference loss the learning curve is
+    lower (``eval_*_auc``: learned later)."""
     rows = []
     for env in smax_tasks[:1]:
         for rsp, (nogate, nopref) in ABLATIONS.items():
-            col = "eval_win_rate"
-            full = _values(runs, env, rsp, col)
-            ng, npf = _values(runs, env, nogate, col), _values(runs, env, nopref, col)
-            gate = compare(full, ng)
-            pref = compare(full, npf)
-            if "cannot tell" in (gate, pref):
-                verdict = "cannot tell"
-            elif gate == "lower":
-                verdict = "holds (weight network)"
-            else:
-                verdict = "does not hold" if gate == "higher" else "cannot tell"
+            col = _metric(runs)
+            auc = col.replace("_mean", "") + "_auc"
+            full, ng = _values(runs, env, rsp, col), _values(runs, env, nogate, col)
+            full_auc = _values(runs, env, rsp, auc)
+            npf_auc = _values(runs, env, nopref, auc)
+            gate, pref = compare(full, ng), compare(full_auc, npf_auc)
             rows.append(
                 {
                     "claim": CLAIMS[3],
@@ -255,9 +281,10 @@ def _claim3_rows(runs: pd.DataFrame, smax_tasks) -> list[dict]:
                     "base": rsp,
                     "measured": (
                         f"{col}: {rsp} {format_ci(full)}, {nogate} {format_ci(ng)} "
-                        f"({gate}), {nopref} {format_ci(npf)} ({pref})"
+                        f"({gate}); {auc}: {rsp} {format_ci(full_auc)}, {nopref} "
+                        f"{format_ci(npf_auc)} ({pref})"
                     ),
-                    "verdict": verdict,
+                    "verdict": _claim3_verdict(gate, pref),
                 }
             )
     return rows
