@@ -293,9 +293,13 @@ def main(argv: list[str] | None = None) -> int:
     from rsp_rllib.envs import get_task
     from rsp_rllib.experiments.bench import parse_bench_name
 
-    get_task(args.task)  # Unknown names: a clear error before any work.
-    for name in args.algos:
-        parse_bench_name(name)
+    try:  # Unknown names: a clear error before any work.
+        get_task(args.task)
+        for name in args.algos:
+            parse_bench_name(name)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     if args.join:
         return _driver(args, argv)
     from rsp_rllib.experiments.local_cluster import LocalCluster

@@ -76,8 +76,10 @@ def test_extrapolation_is_the_stated_model():
 
 
 def test_bad_names_end_before_a_cluster_starts(capsys):
-    with pytest.raises(ValueError, match="no/such"):
-        ns.main(["--task", "no/such", "--out", "unused"])
+    assert ns.main(["--task", "no/such", "--out", "unused"]) == 2
+    assert "no/such" in capsys.readouterr().err
+    assert ns.main(["--algos", "nosuch"]) == 2
+    assert "nosuch" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         ns.main(["--rounds", "0"])
     assert "--rounds must be >= 1, got 0" in capsys.readouterr().err
