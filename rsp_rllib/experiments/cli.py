@@ -115,6 +115,13 @@ def _add_report_parser(sub: Any) -> None:
         default=None,
         help="output folder (default: 'report' next to the results folder)",
     )
+    rp.add_argument(
+        "--pool",
+        metavar="NAME",
+        default=None,
+        help="report every sweep partition of the dataset as one sweep NAME (the "
+        "slices of one grid run under names of their own, e.g. a seed each)",
+    )
 
 
 def _check_checkpoint_args(args: argparse.Namespace) -> None:
@@ -176,7 +183,7 @@ def _sweep(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from rsp_rllib.experiments.report.sweep_report import main_report
 
-    return main_report(args.results, args.out)
+    return main_report(args.results, args.out, args.pool)
 
 
 def _error(message: Any) -> int:

@@ -316,3 +316,45 @@ def test_reporting_a_dataset_needs_neither_torch_nor_ray(tmp_path):
     )
     subprocess.run([sys.executable, "-c", code], check=True)
     assert list((tmp_path / "r").glob("*.png"))
+
+
+def _slices() -> dict[str, pd.DataFrame]:
+    """The sweep of ``_sweep()`` run as three slices, one seed each (the same
+    trial ids in every slice, as Tune may give)."""
+    df = _sweep()
+    df["trial_id"] = df["task"] + df["run"]
+    return {f"s{seed}": df[df["seed"] == seed] for seed in range(3)}
+
+
+def test_pooled_slices_report_as_one_sweep(tmp_path, capsys):
+    results = tmp_path / "rsp_results"
+    for name, part in _slices().items():
+        write_results(part, str(results), name)
+    out = tmp_path / "pooled"
+    assert main_report(str(results), str(out), pool="grid") == 0
+    assert sorted(p.name for p in out.glob("*_final.md")) == ["grid_final.md"]
+    md = (out / "report.md").read_text()
+    assert "## grid (ablation)" in md and "seeds: [0, 1, 2]" in md
+    assert "12 trials (12 complete)" in md  # Trials apart although ids repeat.
+    # The same table as the sweep run in one piece.
+    whole = tmp_path / "whole"
+    write_results(_sweep(), str(whole), "grid")
+    assert main_report(str(whole), str(tmp_path / "whole_report")) == 0
+    assert (out / "grid_final.md").read_text() == (
+        tmp_path / "whole_report" / "grid_final.md"
+    ).read_text()
+
+
+def test_pooling_refuses_a_seed_twice_and_mixed_kinds(tmp_path, capsys):
+    results = tmp_path / "rsp_results"
+    parts = _slices()
+    write_results(parts["s0"], str(results), "a")
+    write_results(parts["s0"], str(results), "b")  # The same seed again.
+    assert main_report(str(results), str(tmp_path / "r"), pool="grid") == 2
+    err = capsys.readouterr().err
+    assert "seed 0 of mappo" in err and "['a', 'b']" in err
+    mixed = tmp_path / "mixed"
+    write_results(parts["s0"], str(mixed), "a")
+    write_results(parts["s1"].assign(sweep_kind="beta_sweep"), str(mixed), "b")
+    assert main_report(str(mixed), str(tmp_path / "r2"), pool="grid") == 2
+    assert "several sweep kinds" in capsys.readouterr().err

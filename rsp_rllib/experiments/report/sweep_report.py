@@ -301,6 +301,38 @@ def write_report(df: pd.DataFrame, out_dir: str | Path) -> list[Path]:
     return files
 
 
+def pool_partitions(df: pd.DataFrame, name: str) -> pd.DataFrame:
+    """Every sweep partition of ``df`` as one sweep named ``name``: the slices of
+    one grid, run under names of their own (e.g. one seed each), reported with
+    their seeds pooled.
+
+    Raises:
+        ValueError: ``name`` is empty, the partitions mix sweep kinds, or one
+            (run, task, seed) is in more than one partition (pooling would count
+            a seed twice); the message names them.
+    """
+    if not name or not str(name).strip():
+        raise ValueError("--pool needs a name for the pooled sweep")
+    kinds = sorted(df["sweep_kind"].dropna().unique())
+    if len(kinds) > 1:
+        raise ValueError(
+            f"--pool: the partitions are of several sweep kinds {kinds}; pool one "
+            "kind at a time (give one partition folder per kind)"
+        )
+    trials = df.drop_duplicates(["sweep", "trial_id"])
+    seen = trials.groupby(["run", "task", "seed"])["sweep"].unique()
+    twice = seen[seen.map(len) > 1]
+    if len(twice):
+        (run, task, seed), sweeps = next(iter(twice.items()))
+        raise ValueError(
+            f"--pool: seed {seed} of {run} on {task} is in several partitions "
+            f"{sorted(sweeps)} ({len(twice)} such (run, task, seed)); pool "
+            "partitions that ran different seeds"
+        )
+    # Trial ids are unique within a sweep only.
+    return df.assign(trial_id=df["sweep"] + "/" + df["trial_id"], sweep=name)
+
+
 def default_out(results: str) -> str:
     """``report`` next to the results folder (a partition: next to the dataset)."""
     p = Path(str(results).rstrip("/"))
@@ -352,8 +384,9 @@ def write_run_report(run_dir: str | Path, out_dir: str | Path) -> list[Path]:
     return [png, png.with_suffix(".pdf"), out / "report.md"]
 
 
-def main_report(results: str, out: str | None = None) -> int:
-    """``rsp-rllib report``: returns the exit status."""
+def main_report(results: str, out: str | None = None, pool: str | None = None) -> int:
+    """``rsp-rllib report``: returns the exit status (``pool``: report every
+    partition as one sweep of that name, :func:`pool_partitions`)."""
     from rsp_rllib.experiments.sweeps.dataset import read_results
     from rsp_rllib.experiments.sweeps.storage import is_uri
 
@@ -373,6 +406,8 @@ def main_report(results: str, out: str | None = None) -> int:
                 print(f)
             return 0
         df = read_results(results)
+        if pool is not None:
+            df = pool_partitions(df, pool)
         files = write_report(df, out or default_out(results))
     except ValueError as e:
         print(f"rsp-rllib report: error: {e}", file=sys.stderr)
