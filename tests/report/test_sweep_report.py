@@ -358,3 +358,23 @@ def test_pooling_refuses_a_seed_twice_and_mixed_kinds(tmp_path, capsys):
     write_results(parts["s1"].assign(sweep_kind="beta_sweep"), str(mixed), "b")
     assert main_report(str(mixed), str(tmp_path / "r2"), pool="grid") == 2
     assert "several sweep kinds" in capsys.readouterr().err
+
+
+def test_curves_say_the_seeds_of_each_line_when_they_differ(tmp_path, monkeypatch):
+    from rsp_rllib.experiments.report import sweep_report
+
+    seen = {}
+
+    def keep(fig, path):
+        seen["title"] = fig._suptitle.get_text()
+        seen["labels"] = [t.get_text() for t in fig.legends[0].get_texts()]
+
+    monkeypatch.setattr(sweep_report, "save_figure", keep)
+    df = _sweep()
+    sweep_report.plot_sweep_curves(df, tmp_path / "even.png", "t")
+    assert seen["labels"] == ["mappo", "mappo-rsp"]
+    assert "over 3 seeds" in seen["title"]
+    uneven = df[(df["run"] == "mappo") | (df["seed"] == 0)]  # mappo-rsp: seed 0 only.
+    sweep_report.plot_sweep_curves(uneven, tmp_path / "uneven.png", "t")
+    assert seen["labels"] == ["mappo (n=3)", "mappo-rsp (n=1)"]
+    assert "CI where n >= 3" in seen["title"]

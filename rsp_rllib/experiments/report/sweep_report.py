@@ -25,6 +25,8 @@ from pathlib import Path
 import pandas as pd
 
 from rsp_rllib.experiments.report.stats import (
+    CONFIDENCE,
+    MIN_SEEDS_FOR_CI,
     band_label,
     format_ci,
     per_iteration_ci,
@@ -154,11 +156,19 @@ def plot_sweep_curves(df: pd.DataFrame, out_png: Path, title: str) -> Path:
                 ax.set_ylabel(LABELS.get(col, col))
                 ax.set_xlabel("env steps")
                 ax.xaxis.set_major_formatter(EngFormatter(sep=""))
-        n_seeds = int(df.groupby("run")["seed"].nunique().max())
-        fig.suptitle(f"{title}  ({band_label(n_seeds)})")
+        seeds = df.groupby("run")["seed"].nunique()
+        uneven = seeds.nunique() > 1
+        if uneven:  # Say which lines have a band.
+            note = (
+                f"mean over seeds; bootstrap {CONFIDENCE:.0%} CI where n >= "
+                f"{MIN_SEEDS_FOR_CI}"
+            )
+        else:
+            note = band_label(int(seeds.max()))
+        fig.suptitle(f"{title}  ({note})")
         fig.legend(
             [handles[r] for r in runs if r in handles],
-            [r for r in runs if r in handles],
+            [f"{r} (n={seeds[r]})" if uneven else r for r in runs if r in handles],
             loc="lower center",
             ncol=min(5, len(handles)),
             frameon=False,
