@@ -45,13 +45,31 @@ import pandas as pd
 
 from rsp_rllib.experiments.files import atomic_write_bytes, atomic_write_parquet
 
-#: Worker nodes of the cluster: (name, CPUs), and the custom resources that pin
-#: the placements below (every runner asks for 1 CPU and one unit of its key).
-WORKERS = (("worker_a", 4), ("worker_b", 2))
-NODE_RESOURCES = {
+#: Per measured algorithm, the units of each placement key on each worker node
+#: (every runner asks for 1 CPU and one unit of its key, named per algorithm so
+#: that the runs of one algorithm cannot take another's units): "pack" twice on
+#: worker_a (both runners there), "spread" once on each node (one runner each),
+#: "lone" on worker_b.
+KEY_UNITS = {
     "worker_a": {"pack": 2.0, "spread": 1.0},
     "worker_b": {"spread": 1.0, "lone": 1.0},
 }
+
+
+def cluster_layout(
+    n_algos: int,
+) -> tuple[tuple[tuple[str, int], ...], dict[str, dict[str, float]]]:
+    """The worker nodes (name, CPUs) and their custom resources that hold every
+    placement of ``n_algos`` algorithms at once (all runs are built before the
+    rounds; a runner that found no room would wait forever)."""
+    workers = tuple(
+        (node, int(sum(units.values())) * n_algos) for node, units in KEY_UNITS.items()
+    )
+    resources = {
+        node: {f"{key}_{i}": u for i in range(n_algos) for key, u in units.items()}
+        for node, units in KEY_UNITS.items()
+    }
+    return workers, resources
 
 
 @dataclass(frozen=True)
@@ -116,7 +134,10 @@ def _time_learner_updates(algo: Any) -> Callable[[], float]:
     return lambda: spent[0]
 
 
-def _build(algo_name: str, placement: Placement, task: str, seed: int) -> Any:
+def _build(
+    algo_name: str, index: int, placement: Placement, task: str, seed: int
+) -> Any:
+    """Algorithm number ``index`` of the run, its runners placed as asked."""
     from rsp_rllib.experiments.bench import build_bench_config
 
     cfg = build_bench_config(algo_name, task, seed)
@@ -126,7 +147,7 @@ def _build(algo_name: str, placement: Placement, task: str, seed: int) -> Any:
     cfg.env_runners(
         num_env_runners=placement.runners,
         custom_resources_per_env_runner=(
-            {placement.resource: 1.0} if placement.resource else {}
+            {f"{placement.resource}_{index}": 1.0} if placement.resource else {}
         ),
     )
     return cfg.build_algo()
@@ -147,9 +168,10 @@ def measure(
 
     runs: list[_Run] = []
     try:
-        for name in algos:
+        for index, name in enumerate(algos):
             for placement in PLACEMENTS:
-                run = _Run(name, placement, _build(name, placement, task, seed))
+                algo = _build(name, index, placement, task, seed)
+                run = _Run(name, placement, algo)
                 runs.append(run)
                 run.nodes = runner_nodes(run.algo, node_names)
                 if len(set(run.nodes)) != placement.nodes:
@@ -304,11 +326,12 @@ def main(argv: list[str] | None = None) -> int:
         return _driver(args, argv)
     from rsp_rllib.experiments.local_cluster import LocalCluster
 
+    workers, resources = cluster_layout(len(args.algos))
     cluster = LocalCluster(
         Path(tempfile.mkdtemp(prefix="rsp-scaling-")),
         head_cpus=0,
-        workers=WORKERS,
-        resources=NODE_RESOURCES,
+        workers=workers,
+        resources=resources,
     ).start()
     try:
         names = {n.node_id: n.name for n in cluster.nodes if n.node_id}

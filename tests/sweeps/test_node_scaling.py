@@ -14,23 +14,25 @@ from rsp_rllib.experiments import node_scaling as ns
 BIN = Path(sys.executable).parent
 
 
-def test_the_cluster_holds_every_placement_at_once():
-    # All runs are built before the rounds: every runner's CPU and resource fit.
-    cpus = dict(ns.WORKERS)
-    left = {n: {"CPU": float(c), **ns.NODE_RESOURCES[n]} for n, c in cpus.items()}
-    for p in ns.PLACEMENTS:
-        for _ in range(p.runners):
-            node = next(
-                n
-                for n, r in left.items()
-                if r.get(p.resource, 0) >= 1 and r["CPU"] >= 1
-            )
-            left[node]["CPU"] -= 1
-            left[node][p.resource] -= 1
+@pytest.mark.parametrize("n_algos", [1, 2, 3])
+def test_the_cluster_holds_every_placement_of_every_algorithm_at_once(n_algos):
+    # All runs are built before the rounds: every runner's CPU and resource fit,
+    # and "spread" puts one algorithm's two runners on two nodes.
+    workers, resources = ns.cluster_layout(n_algos)
+    left = {n: {"CPU": float(c), **resources[n]} for n, c in workers}
+    for i in range(n_algos):
+        for p in ns.PLACEMENTS:
+            used = []
+            for _ in range(p.runners):
+                key = f"{p.resource}_{i}"
+                node = next(
+                    n for n, r in left.items() if r.get(key, 0) >= 1 and r["CPU"] >= 1
+                )
+                left[node]["CPU"] -= 1
+                left[node][key] -= 1
+                used.append(node)
+            assert len(set(used)) == p.nodes
     assert all(v >= 0 for r in left.values() for v in r.values())
-    # "spread" exists once per node, so its two runners land on two nodes.
-    assert sum(r.get("spread", 0) for r in ns.NODE_RESOURCES.values()) == 2
-    assert all(r.get("spread") == 1 for r in ns.NODE_RESOURCES.values())
 
 
 def _rows(per_iter: dict[str, float]) -> pd.DataFrame:
