@@ -36,7 +36,10 @@ def _kill_then_resume(tmp_path, cmd, env, ray_tmp, *, kill_when, what, at_kill):
     first = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=log)
     try:
         wait_until(
-            lambda: first.poll() is not None or kill_when(), timeout=600, what=what
+            lambda: first.poll() is not None or kill_when(),
+            timeout=600,
+            every=0.25,  # Kill soon after the condition holds (trials are short).
+            what=what,
         )
         assert first.poll() is None, (tmp_path / "first.log").read_text()[-3000:]
         kill_tree(first.pid)
@@ -127,6 +130,10 @@ def test_killed_sweep_resumes_every_trial_once(tmp_path):
     assert df["trial_complete"].all() and df["trial_status"].eq("ok").all()
 
 
+#: Seeds of the lazily created sweep below.
+SEEDS = 6
+
+
 def test_resume_creates_the_trials_tune_had_not_created_yet(tmp_path):
     """With --max-concurrent Tune creates trials one by one; after a kill, the ones
     it had not created come from the restored search space (they failed with
@@ -148,7 +155,7 @@ def test_resume_creates_the_trials_tune_had_not_created_yet(tmp_path):
         "--tasks",
         "builtin/same_action",
         "--seeds",
-        "3",
+        str(SEEDS),
         "--budget",
         "1500",
         "--num-env-runners",
@@ -163,8 +170,10 @@ def test_resume_creates_the_trials_tune_had_not_created_yet(tmp_path):
     experiment = storage / "lazy-qmix"
 
     def at_kill():
-        # Tune had not created every trial yet (it keeps one pending at most).
-        assert len(list(experiment.glob("qmix_*"))) < 3
+        # Tune had not created every trial yet (it keeps one pending at most; a
+        # trial of 1,500 steps may end before the poll sees its first result, so
+        # more seeds than the two or three it can have created by then).
+        assert len(list(experiment.glob("qmix_*"))) < SEEDS
 
     second = _kill_then_resume(
         tmp_path,
@@ -178,6 +187,6 @@ def test_resume_creates_the_trials_tune_had_not_created_yet(tmp_path):
         what="the first trial's first result",
         at_kill=at_kill,
     )
-    assert "[sweep] lazy: 3/3 trials complete" in second.stdout
+    assert f"[sweep] lazy: {SEEDS}/{SEEDS} trials complete" in second.stdout
     df = read_results(str(storage / "rsp_results"))
-    assert sorted(df.groupby("trial_id").first()["seed"]) == [0, 1, 2]
+    assert sorted(df.groupby("trial_id").first()["seed"]) == list(range(SEEDS))
