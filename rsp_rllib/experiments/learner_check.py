@@ -20,7 +20,7 @@ MAPPO's sampled episodes (one train batch) and QMIX's replay sample of
 ``train_batch_episodes`` episodes (``build_train_batch``), taken from a CPU-built
 algorithm that first fills its replay.
 
-``python -m rsp_rllib.experiments.learner_check --algo mappo-rsp --task
+``python -m rsp_rllib.experiments.learner_check --algos mappo-rsp --tasks
 smax/smacv2_5_units --compare gpu --out results/testbeds/learners/gpu_mappo-rsp.md``
 (``--compare cpu`` runs the same check between two CPU learners: the control, and
 what the tests run on a machine without an accelerator).
@@ -73,14 +73,16 @@ class Check:
 
     @property
     def max_loss_rel_diff(self) -> float:
-        """Largest ``|a - b| / max(1, |a|)`` over the losses both report."""
+        """Largest :func:`rel_diff` over the losses both report."""
         keys = sorted(set(self.losses_a) & set(self.losses_b))
         if not keys:
             return math.nan
-        return max(
-            abs(self.losses_a[k] - self.losses_b[k]) / max(1.0, abs(self.losses_a[k]))
-            for k in keys
-        )
+        return max(rel_diff(self.losses_a[k], self.losses_b[k]) for k in keys)
+
+
+def rel_diff(a: float, b: float) -> float:
+    """``|a - b| / max(1, |a|)``: relative for large values, absolute near 0."""
+    return abs(a - b) / max(1.0, abs(a))
 
 
 def require_accelerator() -> None:
@@ -173,13 +175,12 @@ def _qmix_batch(algo: Any) -> tuple[Callable[[Any, bool], Any], int]:
 def _losses(results: Any, base: str) -> dict[str, float]:
     """The losses of one ``LearnerGroup.update`` (per module, averaged over
     learners), keyed ``module/loss``."""
+    import tree
     from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 
     logger = MetricsLogger(root=True)  # As an Algorithm's own logger.
     logger.aggregate(results if isinstance(results, list) else [results], key="l")
     reduced = logger.reduce(compile=True)["l"]
-    import tree
-
     wanted = set(LOSS_KEYS[base]) | set(RSP_KEYS)
     out = {}
     for module_id, stats in reduced.items():
@@ -283,10 +284,9 @@ def report(checks: list[Check], *, updates: int, command: str, note: str) -> str
     for c in checks:
         for key in sorted(set(c.losses_a) | set(c.losses_b)):
             a, b = c.losses_a.get(key, math.nan), c.losses_b.get(key, math.nan)
-            rel = abs(a - b) / max(1.0, abs(a))
             lines.append(
                 f"| {c.algo} | {c.task} | {c.compare} | {c.batch_env_steps} | {key} "
-                f"| {a:.6g} | {b:.6g} | {rel:.2e} |"
+                f"| {a:.6g} | {b:.6g} | {rel_diff(a, b):.2e} |"
             )
     lines += [
         "",

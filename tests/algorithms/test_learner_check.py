@@ -14,16 +14,21 @@ from rsp_rllib.experiments.train import build_config
 NO_CUDA = "no CUDA device here: the GPU learner's check runs where one is lent"
 
 
-@pytest.mark.parametrize("algo", ["mappo-rsp", "qmix-rsp"])
-def test_two_cpu_learners_agree_exactly_on_one_batch(ray_start, algo):
-    c = learner_check.check(
+def _check(algo: str, compare: str) -> learner_check.Check:
+    """One quiet round of one update on a built-in task."""
+    return learner_check.check(
         algo,
         "builtin/distinct_roles",
-        "cpu",
+        compare,
         updates=1,
         rounds=1,
         progress=lambda line: None,
     )
+
+
+@pytest.mark.parametrize("algo", ["mappo-rsp", "qmix-rsp"])
+def test_two_cpu_learners_agree_exactly_on_one_batch(ray_start, algo):
+    c = _check(algo, "cpu")
     base = algo.split("-")[0]
     keys = {f"shared/{k}" for k in learner_check.LOSS_KEYS[base]}
     keys.add(f"shared/{C.PREF_LOSS}")
@@ -68,13 +73,6 @@ def test_gpu_comparison_without_a_device_is_a_clear_error(capsys):
 @pytest.mark.skipif(not torch.cuda.is_available(), reason=NO_CUDA)
 @pytest.mark.parametrize("algo", ["mappo-rsp", "qmix-rsp"])
 def test_gpu_learner_matches_the_cpu_learner(ray_start, algo):
-    c = learner_check.check(
-        algo,
-        "builtin/distinct_roles",
-        "gpu",
-        updates=1,
-        rounds=1,
-        progress=lambda line: None,
-    )
+    c = _check(algo, "gpu")
     assert c.max_loss_rel_diff < 1e-4, (c.losses_a, c.losses_b)
     assert c.max_weight_diff < 1e-4 * max(1.0, c.max_weight)

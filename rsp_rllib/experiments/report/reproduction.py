@@ -266,10 +266,10 @@ def _claim3_rows(runs: pd.DataFrame, smax_tasks) -> list[dict]:
     greedy metric is lower; without the preference loss the learning curve is
     lower (``eval_*_auc``: learned later)."""
     rows = []
+    col = _metric(runs)
+    auc = col.replace("_mean", "") + "_auc"
     for env in smax_tasks[:1]:
         for rsp, (nogate, nopref) in ABLATIONS.items():
-            col = _metric(runs)
-            auc = col.replace("_mean", "") + "_auc"
             full, ng = _values(runs, env, rsp, col), _values(runs, env, nogate, col)
             full_auc = _values(runs, env, rsp, auc)
             npf_auc = _values(runs, env, nopref, auc)
