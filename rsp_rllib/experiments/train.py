@@ -411,6 +411,8 @@ class _Run:
                 return
 
     def _summary(self, config: Any, rows: list[dict[str, Any]]) -> dict[str, Any]:
+        from rsp_rllib.experiments.code_version import code_version
+
         last = rows[-1]
         eval_time = sum(r.get("eval_time_s") or 0.0 for r in rows)
         rsp = config.rsp_options
@@ -441,6 +443,8 @@ class _Run:
             "num_envs_per_env_runner": config.num_envs_per_env_runner,
             # The --set overrides of config fields (json-safe as given on the CLI).
             "overrides": options["overrides"],
+            # The code it ran with (experiments.code_version: version + commit).
+            "code_version": code_version(),
             # Every trial option as given (run_spec.TrialOptions; None = the default).
             "options": options,
             # RSP's target and gate in the last iteration (None without a gate).

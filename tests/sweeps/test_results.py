@@ -178,12 +178,13 @@ def test_a_partition_written_before_a_metric_was_added_reads_it_as_missing(tmp_p
     old = root / "sweep=old"
     old.mkdir()
     pd.read_parquet(root / "sweep=new" / "data.parquet").drop(
-        columns=["eval_time_s", "settings"]
+        columns=["eval_time_s", "settings", "code_version"]
     ).to_parquet(old / "data.parquet")
     df = read_results(str(root))
     assert set(COLUMNS) | {"sweep"} == set(df.columns)
     assert df[df["sweep"] == "old"]["eval_time_s"].isna().all()
     assert df[df["sweep"] == "new"]["eval_time_s"].eq(1.5).all()
     assert df[df["sweep"] == "old"]["settings"].isna().all()  # Not recorded then.
+    assert df[df["sweep"] == "old"]["code_version"].isna().all()
     alone = read_results(str(old))
     assert alone["eval_time_s"].isna().all() and len(alone) == 2

@@ -111,3 +111,17 @@ def test_each_trial_records_its_settings_beyond_the_defaults():
         for exp in experiments(default)
         for _, spec in generate_variants(param_space(default, exp))
     } == {"{}"}
+
+
+def test_each_trial_records_the_code_version_it_was_created_with():
+    """The dataset's ``code_version`` column: runs at "{}" settings made before and
+    after a default changed are told apart by the code they ran."""
+    from rsp_rllib.experiments.code_version import code_version
+
+    plan = plan_sweep("paper_grid", smoke=True)
+    versions = {
+        spec[SWEEP_KEY]["code_version"]
+        for exp in experiments(plan)
+        for _, spec in generate_variants(param_space(plan, exp))
+    }
+    assert versions == {code_version()}

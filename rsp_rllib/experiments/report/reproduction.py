@@ -40,6 +40,7 @@ RUN_COLUMNS = [
     "algo",
     "beta",
     "settings",
+    "code_version",
     "seed",
     "env_steps",
     "eval_win_rate",
@@ -265,6 +266,9 @@ def runs_table(df: pd.DataFrame) -> pd.DataFrame:
                 "algo": g["algo"].iloc[0],
                 "beta": g["beta"].iloc[0],
                 "settings": g["settings"].iloc[0] if "settings" in g else None,
+                "code_version": (
+                    g["code_version"].iloc[0] if "code_version" in g else None
+                ),
                 "seed": int(g["seed"].iloc[0]),
                 "env_steps": int(g["env_steps"].max()),
                 "eval_win_rate": _get(last_eval, "eval_win_rate"),

@@ -41,6 +41,9 @@ _ID_FIELDS = [
     # The trial's options beyond its code's defaults (env_config, --set overrides,
     # trunk) as sorted JSON: "{}" = the defaults; null = written before the column.
     ("settings", pa.string()),
+    # The code the trial was created with: the package version, + "+g<commit>" from
+    # a git checkout (experiments.code_version); null = written before the column.
+    ("code_version", pa.string()),
     ("seed", pa.int64()),
     ("budget", pa.int64()),
     ("trial_status", pa.string()),  # ok | error
@@ -181,7 +184,7 @@ def read_results(path: str, *, strict: bool = False) -> pd.DataFrame:
 
 
 #: Identity columns added to the schema after partitions were written with it.
-_LATER_ID_FIELDS = ("settings",)
+_LATER_ID_FIELDS = ("settings", "code_version")
 
 
 def _with_every_metric(df: pd.DataFrame) -> pd.DataFrame:

@@ -116,6 +116,7 @@ def trial_rows(result: Any) -> list[dict[str, Any]]:
             "task": sweep["task"],
             "beta": sweep["beta"],
             "settings": sweep.get("settings"),  # None: a trial from before the column
+            "code_version": sweep.get("code_version"),  # likewise
             "seed": int(config["seed"]),
             "budget": budget,
             "iteration": int(rec["training_iteration"]),

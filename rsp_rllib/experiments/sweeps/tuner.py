@@ -177,6 +177,8 @@ def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
     """Tune param space of one experiment (see the module docstring)."""
     from ray import tune
 
+    from rsp_rllib.experiments.code_version import code_version
+
     dicts: dict[str, dict[str, Any]] = {}
     meta: dict[str, dict[str, Any]] = {}
     for run in exp.runs:
@@ -195,6 +197,7 @@ def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
                     else None
                 ),
                 "settings": trial_settings(run_options(plan, run)),
+                "code_version": code_version(),
                 **run_metadata(run.algo, task),
             }
     first = next(iter(dicts.values()))

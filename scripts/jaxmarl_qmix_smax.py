@@ -1,0 +1,271 @@
+"""JaxMARL's own QMIX on a SMAX map, beside this project's QMIX runs at equal env steps.
+
+Usage:
+    python scripts/jaxmarl_qmix_smax.py --jaxmarl CHECKOUT --out results/qmix/jaxmarl \\
+        [--map smacv2_5_units] [--steps 1000000] [--seeds 0 1] [--hidden 64] \\
+        [--test-envs 128] [--set KEY=VALUE ...] [--table-only] \\
+        [--ours results/reproduction/dataset]
+
+``CHECKOUT`` is a checkout of github.com/FLAIROx/JaxMARL (its
+``baselines/QLearning/qmix_rnn.py`` and ``config/alg/ql_rnn_smax.yaml`` are run as
+they are; the project does not depend on them). The baseline imports ``flashbax``,
+``hydra`` and ``omegaconf`` (install them beside jaxmarl, outside the project's
+requirements) and ``wandb``, which is replaced in-process by a recorder of what the
+baseline logs, since its metrics reach the host only through ``wandb.log``.
+
+Each run is JaxMARL's config (``TOTAL_TIMESTEPS`` = ``--steps``; epsilon decays over
+its first 10%, as in the config) with ``--hidden`` as ``HIDDEN_SIZE`` (the config's
+512 is sized for an accelerator) and ``--test-envs`` greedy test episodes every 5% of
+training (``TEST_INTERVAL``), plus any ``--set`` overrides. One jitted call per run,
+compiled first (the compile time is reported apart). Each run writes
+``OUT/runs/h<hidden>-s<seed>.json`` atomically and is skipped when it exists, so the
+script resumes. ``OUT/jaxmarl_qmix.md`` puts the greedy win rate and return per test
+next to this project's QMIX runs on the same map (``--ours``: the reproduction
+dataset), read at the same env steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import datetime
+import json
+import os
+import sys
+import time
+import types
+from pathlib import Path
+
+#: What the baseline logs that the table uses (JaxMARL's metric names).
+WON = "test_returned_won_episode"
+RETURN = "test_returned_episode_returns"
+
+
+class _Recorder(types.ModuleType):
+    """Stands in for ``wandb``: keeps every ``log`` call (and prints progress)."""
+
+    def __init__(self) -> None:
+        super().__init__("wandb")
+        self.LOGGED: list[dict[str, float]] = []
+
+    def init(self, *args, **kwargs) -> None:
+        pass
+
+    def finish(self, *args, **kwargs) -> None:
+        pass
+
+    def log(self, metrics, *args, **kwargs) -> None:
+        import numpy as np
+
+        row = {k: float(np.asarray(v)) for k, v in metrics.items()}
+        self.LOGGED.append(row)
+        if len(self.LOGGED) % 25 == 0:
+            print(
+                f"{time.strftime('%H:%M:%S')} env steps {row['env_step']:.0f}: "
+                f"greedy win rate {row.get(WON, float('nan')):.3f}, "
+                f"return {row.get(RETURN, float('nan')):.3f}",
+                flush=True,
+            )
+
+
+#: Installed before the baseline is imported (it binds ``wandb`` at import).
+RECORDER = _Recorder()
+
+
+def _config(checkout: Path, args: argparse.Namespace, seed: int) -> dict:
+    from omegaconf import OmegaConf
+
+    root = checkout / "baselines" / "QLearning" / "config"
+    config = {
+        **OmegaConf.to_container(OmegaConf.load(root / "config.yaml")),
+        **OmegaConf.to_container(OmegaConf.load(root / "alg" / "ql_rnn_smax.yaml")),
+    }
+    config.update(
+        MAP_NAME=args.map,
+        TOTAL_TIMESTEPS=int(args.steps),
+        HIDDEN_SIZE=int(args.hidden),
+        TEST_NUM_ENVS=int(args.test_envs),
+        SEED=int(seed),
+        WANDB_MODE="record",  # anything but "disabled": metrics go to wandb.log
+    )
+    for item in args.set:
+        key, _, value = item.partition("=")
+        if key not in config:
+            raise SystemExit(
+                f"--set {item!r}: {key!r} is not a key of JaxMARL's config"
+            )
+        config[key] = type(config[key])(json.loads(value))
+    return config
+
+
+def run_one(checkout: Path, args: argparse.Namespace, seed: int, path: Path) -> None:
+    """One JaxMARL QMIX run; its logged metrics and timing to ``path``."""
+    import jax
+
+    sys.modules["wandb"] = RECORDER
+    RECORDER.LOGGED.clear()
+    if str(checkout / "baselines" / "QLearning") not in sys.path:
+        sys.path.insert(0, str(checkout / "baselines" / "QLearning"))
+    try:
+        import qmix_rnn
+    except ImportError as err:
+        raise SystemExit(
+            f"cannot import JaxMARL's qmix_rnn from {checkout} ({err}); it needs "
+            "jaxmarl, flashbax, hydra-core and omegaconf installed"
+        ) from err
+    config = _config(checkout, args, seed)
+    env, _ = qmix_rnn.env_from_config(copy.deepcopy(config))
+    train = jax.jit(qmix_rnn.make_train(config, env))
+    key = jax.random.PRNGKey(config["SEED"])
+    t0 = time.perf_counter()
+    compiled = train.lower(key).compile()
+    compile_s = time.perf_counter() - t0
+    print(f"seed {seed}: compiled in {compile_s:.0f} s", flush=True)
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(key))
+    run_s = time.perf_counter() - t0
+    rows = list(RECORDER.LOGGED)
+    record = {
+        "seed": seed,
+        "config": config,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "env_steps": rows[-1]["env_step"],
+        "env_steps_per_s": rows[-1]["env_step"] / run_s,
+        "jax": jax.__version__,
+        "date": datetime.date.today().isoformat(),
+        "metrics": rows,
+    }
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record))
+    os.replace(tmp, path)
+
+
+def _tests(record: dict) -> list[tuple[float, float, float]]:
+    """(env steps, greedy win rate, greedy return) of each test JaxMARL ran: before
+    training and at every update whose count is a multiple of NUM_UPDATES x
+    TEST_INTERVAL (its rule; between tests it logs the last test's values again)."""
+    config, rows = record["config"], record["metrics"]
+    every = int(config["NUM_UPDATES"] * config["TEST_INTERVAL"])
+    out = [(0.0, rows[0][WON], rows[0][RETURN])]
+    out += [
+        (row["env_step"], row[WON], row[RETURN])
+        for row in rows
+        if int(row["update_steps"]) % every == 0
+    ]
+    return out
+
+
+def _at(points: list[tuple[float, float, float]], steps: float) -> float:
+    """The win rate of the last test at or before ``steps`` env steps."""
+    before = [w for s, w, _ in points if s <= steps]
+    return before[-1] if before else float("nan")
+
+
+def _ours(dataset: Path, task: str):
+    import pandas as pd
+
+    df = pd.read_parquet(dataset)
+    df = df[(df["algo"] == "qmix") & (df["task"] == task)]
+    return df.dropna(subset=["eval_win_rate"])
+
+
+def table(out: Path, args: argparse.Namespace) -> str:
+    records = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+    if not records:
+        raise SystemExit(f"no runs in {out / 'runs'}")
+    marks = [args.steps * f for f in (0.2, 0.4, 0.6, 0.8, 1.0)]
+    lines = [
+        "# JaxMARL's QMIX on SMAX beside this project's",
+        "",
+        "Written by `python scripts/jaxmarl_qmix_smax.py --jaxmarl CHECKOUT "
+        f"--out {out} --map {args.map} --steps {args.steps} --hidden {args.hidden}` "
+        "(JaxMARL `baselines/QLearning/qmix_rnn.py` with `ql_rnn_smax.yaml`: lr "
+        "5e-5, 8 gradient "
+        "steps of 32 trajectories per 2,048 env steps, reward x10, epsilon 1 -> 0.05 "
+        "over the first 10% of the steps; here `HIDDEN_SIZE` as given).",
+        "",
+        "| run | seed | hidden | env steps | env steps/s | "
+        + " | ".join(f"win {m / 1e3:.0f}k" for m in marks)
+        + " | best win | last return |",
+        "|---|---:|---:|---:|---:|" + "---:|" * len(marks) + "---:|---:|",
+    ]
+    for r in records:
+        tests = _tests(r)
+        lines.append(
+            f"| JaxMARL QMIX | {r['seed']} | {r['config']['HIDDEN_SIZE']} | "
+            f"{r['env_steps']:.0f} | {r['env_steps_per_s']:.0f} | "
+            + " | ".join(f"{_at(tests, m):.2f}" for m in marks)
+            + f" | {max(w for _, w, _ in tests):.2f} | {tests[-1][2]:.2f} |"
+        )
+    if args.ours is not None:
+        ours = _ours(Path(args.ours), f"smax/{args.map}")
+        for seed, g in ours.groupby("seed"):
+            g = g.sort_values("env_steps")
+            tests = list(
+                zip(
+                    g["env_steps"],
+                    g["eval_win_rate"],
+                    g["eval_episode_return_mean"],
+                    strict=True,
+                )
+            )
+            steps_per_s = g["env_steps"].iloc[-1] / g["time_total_s"].iloc[-1]
+            lines.append(
+                f"| this project's QMIX (`{g['sweep'].iloc[0]}`) | {seed} | 64 | "
+                f"{g['env_steps'].iloc[-1]:.0f} | {steps_per_s:.0f} | "
+                + " | ".join(f"{_at(tests, m):.2f}" for m in marks)
+                + f" | {g['eval_win_rate'].max():.2f} | {tests[-1][2]:.2f} |"
+            )
+    lines += [
+        "",
+        "`win Nk`: the greedy win rate of the last test at or before N thousand env "
+        "steps. JaxMARL tests every 5% of training on `--test-envs` parallel envs for "
+        "128 steps (win rate and return over the episodes that end in them); this "
+        "project tests 32 greedy episodes every 50k env steps. Returns are SMAX's "
+        "unscaled team return (at most 2). Env steps/s: JaxMARL's one jitted call "
+        "(compile apart), this project's training time with its evaluations; each "
+        "as it ran here, beside other work (not a speed comparison).",
+    ]
+    text = "\n".join(lines) + "\n"
+    tmp = out / "jaxmarl_qmix.md.tmp"
+    tmp.write_text(text)
+    os.replace(tmp, out / "jaxmarl_qmix.md")
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--jaxmarl", type=Path, help="a checkout of FLAIROx/JaxMARL")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--map", default="smacv2_5_units")
+    p.add_argument("--steps", type=int, default=1_000_000)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--hidden", type=int, default=64)
+    p.add_argument("--test-envs", type=int, default=128)
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    p.add_argument("--ours", help="this project's sweep dataset to put beside")
+    p.add_argument("--table-only", action="store_true")
+    args = p.parse_args(argv)
+    (args.out / "runs").mkdir(parents=True, exist_ok=True)
+    if not args.table_only:
+        if (
+            args.jaxmarl is None
+            or not (args.jaxmarl / "baselines" / "QLearning").is_dir()
+        ):
+            p.error(
+                f"--jaxmarl {args.jaxmarl}: expected a JaxMARL checkout "
+                "(with baselines/QLearning)"
+            )
+        for seed in args.seeds:
+            path = args.out / "runs" / f"h{args.hidden}-s{seed}.json"
+            if path.exists():
+                print(f"seed {seed}: {path} exists, kept", flush=True)
+                continue
+            run_one(args.jaxmarl, args, seed, path)
+    print(table(args.out, args))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

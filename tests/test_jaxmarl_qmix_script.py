@@ -1,0 +1,63 @@
+"""scripts/jaxmarl_qmix_smax.py's test points and table from a canned run record
+(no JaxMARL needed)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "jaxmarl_qmix_smax.py"
+
+
+@pytest.fixture(scope="module")
+def jq():
+    spec = importlib.util.spec_from_file_location("jaxmarl_qmix_smax", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _record(jq, seed: int = 0) -> dict:
+    # 10 updates of 2,048 env steps, a test every 5 updates (NUM_UPDATES x 0.5);
+    # between tests the baseline logs the last test's values again.
+    rows, won, ret = [], 0.0, 0.1
+    for update in range(1, 11):
+        if update % 5 == 0:
+            won, ret = update / 20, update / 10
+        rows.append({"env_step": 2048.0 * update, "update_steps": float(update),
+                     jq.WON: won, jq.RETURN: ret})  # fmt: skip
+    config = {"NUM_UPDATES": 10, "TEST_INTERVAL": 0.5, "HIDDEN_SIZE": 64}
+    return {"seed": seed, "config": config, "env_steps": 20480.0,
+            "env_steps_per_s": 1000.0, "metrics": rows}  # fmt: skip
+
+
+def test_test_points_follow_the_baselines_rule(jq):
+    tests = jq._tests(_record(jq))
+    # The test before training, then at updates 5 and 10 only.
+    assert tests == [(0.0, 0.0, 0.1), (10240.0, 0.25, 0.5), (20480.0, 0.5, 1.0)]
+    assert jq._at(tests, 10000.0) == 0.0  # the last test at or before
+    assert jq._at(tests, 15000.0) == 0.25
+    assert jq._at([], 1.0) != jq._at([], 1.0)  # nan: no test yet
+
+
+def test_table_from_run_records(jq, tmp_path):
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "runs" / "h64-s0.json").write_text(json.dumps(_record(jq)))
+    args = argparse.Namespace(map="smacv2_5_units", steps=20480, hidden=64, ours=None)
+    text = jq.table(tmp_path, args)
+    row = next(line for line in text.splitlines() if line.startswith("| JaxMARL"))
+    # win at 20% .. 100% of 20,480 steps; best 0.50; last return 1.00.
+    assert row == ("| JaxMARL QMIX | 0 | 64 | 20480 | 1000 | 0.00 | 0.00 | 0.25 | "
+                   "0.25 | 0.50 | 0.50 | 1.00 |")  # fmt: skip
+    assert (tmp_path / "jaxmarl_qmix.md").read_text() == text
+
+
+def test_no_runs_is_a_clear_error(jq, tmp_path):
+    (tmp_path / "runs").mkdir()
+    args = argparse.Namespace(map="m", steps=1, hidden=64, ours=None)
+    with pytest.raises(SystemExit, match="no runs in"):
+        jq.table(tmp_path, args)
