@@ -4,7 +4,7 @@ Usage:
     python scripts/jaxmarl_qmix_smax.py --jaxmarl CHECKOUT --out results/qmix/jaxmarl \\
         [--map smacv2_5_units] [--steps 1000000] [--seeds 0 1] [--hidden 64] \\
         [--test-envs 128] [--set KEY=VALUE ...] [--table-only] \\
-        [--ours results/reproduction/dataset]
+        [--ours DATASET ...]
 
 ``CHECKOUT`` is a checkout of github.com/FLAIROx/JaxMARL (its
 ``baselines/QLearning/qmix_rnn.py`` and ``config/alg/ql_rnn_smax.yaml`` are run as
@@ -20,8 +20,11 @@ training (``TEST_INTERVAL``), plus any ``--set`` overrides. One jitted call per 
 compiled first (the compile time is reported apart). Each run writes
 ``OUT/runs/h<hidden>-s<seed>.json`` atomically and is skipped when it exists, so the
 script resumes. ``OUT/jaxmarl_qmix.md`` puts the greedy win rate and return per test
-next to this project's QMIX runs on the same map (``--ours``: the reproduction
-dataset), read at the same env steps.
+next to this project's QMIX runs on the same map (``--ours``: sweep datasets such
+as the reproduction's; each (sweep, seed) a row with its settings), read at the
+same env steps, with this project's Q_tot of the taken actions at the end (the
+scaled team return it estimates is at most 20 on SMAX: a value far above says the
+Q-values diverged).
 """
 
 from __future__ import annotations
@@ -163,11 +166,16 @@ def _at(points: list[tuple[float, float, float]], steps: float) -> float:
 
 
 def _ours(dataset: Path, task: str):
-    import pandas as pd
+    from rsp_rllib.experiments.sweeps.dataset import read_results
 
-    df = pd.read_parquet(dataset)
+    df = read_results(str(dataset))
     df = df[(df["algo"] == "qmix") & (df["task"] == task)]
-    return df.dropna(subset=["eval_win_rate"])
+    evals = df.dropna(subset=["eval_win_rate"])
+    # The last iteration's Q_tot beside the evaluations (evaluated rows may lack it).
+    last_q = df.sort_values("env_steps").groupby(["sweep", "seed"])["q_taken_mean"]
+    return evals.drop(columns="q_taken_mean").merge(
+        last_q.last().rename("q_taken_mean"), on=["sweep", "seed"]
+    )
 
 
 def table(out: Path, args: argparse.Namespace) -> str:
@@ -187,8 +195,8 @@ def table(out: Path, args: argparse.Namespace) -> str:
         "",
         "| run | seed | hidden | env steps | env steps/s | "
         + " | ".join(f"win {m / 1e3:.0f}k" for m in marks)
-        + " | best win | last return |",
-        "|---|---:|---:|---:|---:|" + "---:|" * len(marks) + "---:|---:|",
+        + " | best win | last return | last Q_tot |",
+        "|---|---:|---:|---:|---:|" + "---:|" * len(marks) + "---:|---:|---:|",
     ]
     for r in records:
         tests = _tests(r)
@@ -196,11 +204,11 @@ def table(out: Path, args: argparse.Namespace) -> str:
             f"| JaxMARL QMIX | {r['seed']} | {r['config']['HIDDEN_SIZE']} | "
             f"{r['env_steps']:.0f} | {r['env_steps_per_s']:.0f} | "
             + " | ".join(f"{_at(tests, m):.2f}" for m in marks)
-            + f" | {max(w for _, w, _ in tests):.2f} | {tests[-1][2]:.2f} |"
+            + f" | {max(w for _, w, _ in tests):.2f} | {tests[-1][2]:.2f} | - |"
         )
-    if args.ours is not None:
-        ours = _ours(Path(args.ours), f"smax/{args.map}")
-        for seed, g in ours.groupby("seed"):
+    for dataset in args.ours or []:
+        ours = _ours(Path(dataset), f"smax/{args.map}")
+        for (sweep, seed), g in ours.groupby(["sweep", "seed"]):
             g = g.sort_values("env_steps")
             tests = list(
                 zip(
@@ -211,11 +219,16 @@ def table(out: Path, args: argparse.Namespace) -> str:
                 )
             )
             steps_per_s = g["env_steps"].iloc[-1] / g["time_total_s"].iloc[-1]
+            settings = g["settings"].iloc[0]
+            q_last = g["q_taken_mean"].iloc[-1]
             lines.append(
-                f"| this project's QMIX (`{g['sweep'].iloc[0]}`) | {seed} | 64 | "
-                f"{g['env_steps'].iloc[-1]:.0f} | {steps_per_s:.0f} | "
+                f"| this project's QMIX (`{sweep}`, settings "
+                f"`{settings if isinstance(settings, str) else '(not recorded)'}`) | "
+                f"{seed} | "
+                f"64 | {g['env_steps'].iloc[-1]:.0f} | {steps_per_s:.0f} | "
                 + " | ".join(f"{_at(tests, m):.2f}" for m in marks)
-                + f" | {g['eval_win_rate'].max():.2f} | {tests[-1][2]:.2f} |"
+                + f" | {g['eval_win_rate'].max():.2f} | {tests[-1][2]:.2f} | "
+                f"{q_last:.1f} |"
             )
     lines += [
         "",
@@ -244,7 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hidden", type=int, default=64)
     p.add_argument("--test-envs", type=int, default=128)
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
-    p.add_argument("--ours", help="this project's sweep dataset to put beside")
+    p.add_argument(
+        "--ours", nargs="*", help="this project's sweep datasets to put beside"
+    )
     p.add_argument("--table-only", action="store_true")
     args = p.parse_args(argv)
     (args.out / "runs").mkdir(parents=True, exist_ok=True)

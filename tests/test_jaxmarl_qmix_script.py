@@ -52,7 +52,7 @@ def test_table_from_run_records(jq, tmp_path):
     row = next(line for line in text.splitlines() if line.startswith("| JaxMARL"))
     # win at 20% .. 100% of 20,480 steps; best 0.50; last return 1.00.
     assert row == ("| JaxMARL QMIX | 0 | 64 | 20480 | 1000 | 0.00 | 0.00 | 0.25 | "
-                   "0.25 | 0.50 | 0.50 | 1.00 |")  # fmt: skip
+                   "0.25 | 0.50 | 0.50 | 1.00 | - |")  # fmt: skip
     assert (tmp_path / "jaxmarl_qmix.md").read_text() == text
 
 
@@ -61,3 +61,32 @@ def test_no_runs_is_a_clear_error(jq, tmp_path):
     args = argparse.Namespace(map="m", steps=1, hidden=64, ours=None)
     with pytest.raises(SystemExit, match="no runs in"):
         jq.table(tmp_path, args)
+
+
+def test_this_projects_runs_beside_with_settings_and_last_q(jq, tmp_path):
+    from rsp_rllib.experiments.sweeps.dataset import COLUMNS, write_results
+
+    pd = pytest.importorskip("pandas")
+    rows = []
+    for i in range(1, 5):  # evaluations at 10k and 20k; Q_tot of every iteration
+        row = dict.fromkeys(COLUMNS)
+        row.update(algo="qmix", task="smax/m", seed=3, iteration=i, run="qmix",
+                   env_steps=5000.0 * i, time_total_s=10.0 * i, settings="{}",
+                   q_taken_mean=10.0 * i)  # fmt: skip
+        if i % 2 == 0:
+            row.update(eval_win_rate=i / 10, eval_episode_return_mean=i / 5)
+        rows.append(row)
+    write_results(pd.DataFrame(rows), str(tmp_path / "ds"), "probe")
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "runs" / "h64-s0.json").write_text(json.dumps(_record(jq)))
+    args = argparse.Namespace(
+        map="m", steps=20000, hidden=64, ours=[str(tmp_path / "ds")]
+    )
+    row = next(
+        line for line in jq.table(tmp_path, args).splitlines() if "`probe`" in line
+    )
+    # wins at 4k / 8k (none yet), 12k / 16k (0.2 from 10k), 20k (0.4); Q_tot 40.
+    assert row == (
+        "| this project's QMIX (`probe`, settings `{}`) | 3 | 64 | 20000 | "
+        "500 | nan | nan | 0.20 | 0.20 | 0.40 | 0.40 | 0.80 | 40.0 |"
+    )

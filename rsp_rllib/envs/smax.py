@@ -103,6 +103,12 @@ SMAX_DEFAULTS: dict[str, Any] = {
     # Raise on an unavailable action (SMAC's rule) instead of letting jaxmarl
     # execute it (an attack out of range or a dead unit's move does nothing).
     "strict_actions": False,
+    # Scale the global state as SMAC scales its state: unit positions by the map's
+    # width / height and the unit-type ids by the largest id. jaxmarl's world state
+    # has them raw (positions 0-32, ids 0-5; the rest is already in [0, 1] or
+    # seconds of weapon cooldown), which a mixer hypernetwork with PyTorch's default
+    # init turns into large initial Q_tot values (results/qmix/jaxmarl/README.md).
+    "normalize_state": False,
 }
 
 #: The pip extra that installs jaxmarl.
@@ -176,8 +182,12 @@ def _check_scenario(scenario: Any) -> int:
 
 
 def _check_config(
-    max_steps: Any, enemy_shoots: Any, attack_mode: Any, won_battle_bonus: Any
-) -> tuple[int, bool, str, float]:
+    max_steps: Any,
+    enemy_shoots: Any,
+    attack_mode: Any,
+    won_battle_bonus: Any,
+    normalize_state: Any = False,
+) -> tuple[int, bool, str, float, bool]:
     """Validates the scenario settings; ValueError naming the bad value."""
     if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)):
         raise ValueError(f"max_steps={max_steps!r} is not valid: expected an int >= 1.")
@@ -203,7 +213,17 @@ def _check_config(
             f"won_battle_bonus={won_battle_bonus!r} is not valid: expected a finite "
             "number."
         )
-    return int(max_steps), bool(enemy_shoots), str(attack_mode), float(won_battle_bonus)
+    if not isinstance(normalize_state, (bool, np.bool_)):
+        raise ValueError(
+            f"normalize_state={normalize_state!r} is not valid: expected True or False."
+        )
+    return (
+        int(max_steps),
+        bool(enemy_shoots),
+        str(attack_mode),
+        float(won_battle_bonus),
+        bool(normalize_state),
+    )
 
 
 class _Simulator:
@@ -229,6 +249,7 @@ class _Simulator:
         enemy_shoots: bool,
         attack_mode: str,
         won_battle_bonus: float,
+        normalize_state: bool = False,
     ) -> None:
         import_jaxmarl(f"smax/{scenario}")
         import jax
@@ -252,6 +273,10 @@ class _Simulator:
         self.n_actions = int(env.action_spaces[self.agents[0]].n)
         self.state_dim = int(env.state_size)
         agents = self.agents
+        state_scale = jnp.asarray(
+            state_scale_vector(env) if normalize_state else np.ones(self.state_dim),
+            dtype=jnp.float32,
+        )
 
         def strong(tree: Any) -> Any:
             # Drops weak types so that the step's input and output states have the
@@ -273,7 +298,7 @@ class _Simulator:
             # (eight separate arrays cost ~40% of a step).
             parts = (
                 jnp.stack([obs[a] for a in agents]).reshape(-1),
-                obs["world_state"].reshape(-1),
+                obs["world_state"].reshape(-1) * state_scale,
                 jnp.stack([avail[a] for a in agents]).reshape(-1),
                 jnp.stack(
                     [
@@ -407,9 +432,41 @@ def _simulator(
     enemy_shoots: bool,
     attack_mode: str,
     won_battle_bonus: float,
+    normalize_state: bool = False,
 ) -> _Simulator:
     """The process-wide simulator of one scenario setting (compiled once)."""
-    return _Simulator(scenario, max_steps, enemy_shoots, attack_mode, won_battle_bonus)
+    return _Simulator(
+        scenario,
+        max_steps,
+        enemy_shoots,
+        attack_mode,
+        won_battle_bonus,
+        normalize_state,
+    )
+
+
+def state_scale_vector(env: Any) -> np.ndarray:
+    """Factors ``[S]`` on jaxmarl's world state for ``normalize_state``.
+
+    jaxmarl's layout: per unit (allies, then enemies) ``[health, x, y, cooldown,
+    unit-type bits...]``, then every unit's team and its unit-type id. Positions are
+    divided by the map's width / height and the type ids by the largest id."""
+    env = getattr(env, "_env", env)  # HeuristicEnemySMAX wraps the SMAX of all units
+    n_units = int(env.num_agents)
+    n_features = len(env.own_features)
+    scale = np.ones(int(env.state_size), np.float64)
+    if scale.size != n_units * (n_features + 2):
+        raise ValueError(
+            f"jaxmarl's world state has {scale.size} entries, expected "
+            f"{n_units} units x ({n_features} features + 2): its layout changed; "
+            "normalize_state cannot be applied"
+        )
+    per_unit = scale[: n_units * n_features].reshape(n_units, n_features)
+    per_unit[:, env.own_features.index("position_x")] = 1.0 / env.map_width
+    per_unit[:, env.own_features.index("position_y")] = 1.0 / env.map_height
+    n_types = len(env.unit_type_health)
+    scale[n_units * (n_features + 1) :] = 1.0 / max(n_types - 1, 1)
+    return scale
 
 
 class SMAXParallelEnv(ParallelEnv):
@@ -441,6 +498,7 @@ class SMAXParallelEnv(ParallelEnv):
         attack_mode: str = SMAX_DEFAULTS["attack_mode"],
         won_battle_bonus: float = SMAX_DEFAULTS["won_battle_bonus"],
         strict_actions: bool = SMAX_DEFAULTS["strict_actions"],
+        normalize_state: bool = SMAX_DEFAULTS["normalize_state"],
     ) -> None:
         """Builds (or reuses) the jitted simulator and the spaces.
 
@@ -454,6 +512,8 @@ class SMAXParallelEnv(ParallelEnv):
                 Off by default: jaxmarl defines every action in ``[0, K)`` (an
                 unavailable attack or a dead unit's move has no effect), and
                 RLlib's env check steps with unmasked random actions.
+            normalize_state: Scale the world state as SMAC does (positions by the
+                map size, unit-type ids by the largest id); off by default.
 
         Raises:
             ValueError: On an unknown scenario or an invalid setting.
@@ -461,7 +521,9 @@ class SMAXParallelEnv(ParallelEnv):
         """
         super().__init__()
         _check_scenario(scenario)
-        settings = _check_config(max_steps, enemy_shoots, attack_mode, won_battle_bonus)
+        settings = _check_config(
+            max_steps, enemy_shoots, attack_mode, won_battle_bonus, normalize_state
+        )
         if not isinstance(strict_actions, (bool, np.bool_)):
             raise ValueError(
                 f"strict_actions={strict_actions!r} is not valid: expected True or "

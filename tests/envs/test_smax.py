@@ -96,11 +96,40 @@ def test_missing_jaxmarl_names_the_extra(monkeypatch):
         ({"enemy_shoots": "yes"}, r"enemy_shoots='yes' is not valid"),
         ({"strict_actions": 1}, r"strict_actions=1 is not valid"),
         ({"won_battle_bonus": float("nan")}, r"won_battle_bonus=nan is not valid"),
+        ({"normalize_state": "yes"}, r"normalize_state='yes' is not valid"),
     ],
 )
 def test_bad_env_config(env_config, match):
     with pytest.raises(ValueError, match=match):
         make_parallel_env(TASK, env_config)
+
+
+def test_normalize_state_scales_positions_and_type_ids_as_smac_does():
+    _jaxmarl()
+    raw = smax_mod.SMAXParallelEnv("smacv2_5_units")
+    scaled = smax_mod.SMAXParallelEnv("smacv2_5_units", normalize_state=True)
+    raw.reset(seed=3)
+    scaled.reset(seed=3)  # The same battle: only the state's scale differs.
+    s_raw, s_scaled = raw.state(), scaled.state()
+    inner = raw._sim.env._env
+    n, f = inner.num_agents, len(inner.own_features)
+    assert s_raw.max() > 1.0 and 0.0 <= s_scaled.min() and s_scaled.max() <= 1.0
+    units_raw = s_raw[: n * f].reshape(n, f)
+    units_scaled = s_scaled[: n * f].reshape(n, f)
+    np.testing.assert_allclose(units_scaled[:, 1], units_raw[:, 1] / inner.map_width)
+    np.testing.assert_allclose(units_scaled[:, 2], units_raw[:, 2] / inner.map_height)
+    np.testing.assert_array_equal(units_scaled[:, [0, 3]], units_raw[:, [0, 3]])
+    np.testing.assert_array_equal(units_scaled[:, 4:], units_raw[:, 4:])
+    np.testing.assert_array_equal(s_scaled[n * f : n * f + n], s_raw[n * f : n * f + n])
+    n_types = len(inner.unit_type_health)
+    np.testing.assert_allclose(s_scaled[-n:], s_raw[-n:] / (n_types - 1))
+    # The observations are the same (already scaled by jaxmarl).
+    obs_raw = raw.step(dict.fromkeys(raw.agents, 0))[0]
+    obs_scaled = scaled.step(dict.fromkeys(scaled.agents, 0))[0]
+    for a in obs_raw:
+        np.testing.assert_array_equal(
+            obs_raw[a][C.PZ_OBSERVATION_KEY], obs_scaled[a][C.PZ_OBSERVATION_KEY]
+        )
 
 
 def test_unknown_scenario():
