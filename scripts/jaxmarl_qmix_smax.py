@@ -159,10 +159,18 @@ def _tests(record: dict) -> list[tuple[float, float, float]]:
     return out
 
 
-def _at(points: list[tuple[float, float, float]], steps: float) -> float:
-    """The win rate of the last test at or before ``steps`` env steps."""
+#: A mark further than this past a run's last env step is left blank ("-"): a run
+#: stopped early has no value there (the slack covers a budget's rounding).
+PAST_END = 1.05
+
+
+def _at(points: list[tuple[float, float, float]], steps: float, end: float) -> str:
+    """The win rate of the last test at or before ``steps`` env steps of a run that
+    ran ``end`` env steps ("-" past its end or before its first test)."""
     before = [w for s, w, _ in points if s <= steps]
-    return before[-1] if before else float("nan")
+    if steps > end * PAST_END or not before:
+        return "-"
+    return f"{before[-1]:.2f}"
 
 
 def _ours(dataset: Path, task: str):
@@ -203,7 +211,7 @@ def table(out: Path, args: argparse.Namespace) -> str:
         lines.append(
             f"| JaxMARL QMIX | {r['seed']} | {r['config']['HIDDEN_SIZE']} | "
             f"{r['env_steps']:.0f} | {r['env_steps_per_s']:.0f} | "
-            + " | ".join(f"{_at(tests, m):.2f}" for m in marks)
+            + " | ".join(_at(tests, m, r["env_steps"]) for m in marks)
             + f" | {max(w for _, w, _ in tests):.2f} | {tests[-1][2]:.2f} | - |"
         )
     for dataset in args.ours or []:
@@ -226,14 +234,15 @@ def table(out: Path, args: argparse.Namespace) -> str:
                 f"`{settings if isinstance(settings, str) else '(not recorded)'}`) | "
                 f"{seed} | "
                 f"64 | {g['env_steps'].iloc[-1]:.0f} | {steps_per_s:.0f} | "
-                + " | ".join(f"{_at(tests, m):.2f}" for m in marks)
+                + " | ".join(_at(tests, m, g["env_steps"].max()) for m in marks)
                 + f" | {g['eval_win_rate'].max():.2f} | {tests[-1][2]:.2f} | "
                 f"{q_last:.1f} |"
             )
     lines += [
         "",
         "`win Nk`: the greedy win rate of the last test at or before N thousand env "
-        "steps. JaxMARL tests every 5% of training on `--test-envs` parallel envs for "
+        'steps ("-": the run stopped before). JaxMARL tests every 5% of training '
+        "on `--test-envs` parallel envs for "
         "128 steps (win rate and return over the episodes that end in them); this "
         "project tests 32 greedy episodes every 50k env steps. Returns are SMAX's "
         "unscaled team return (at most 2). Env steps/s: JaxMARL's one jitted call "

@@ -39,9 +39,11 @@ def test_test_points_follow_the_baselines_rule(jq):
     tests = jq._tests(_record(jq))
     # The test before training, then at updates 5 and 10 only.
     assert tests == [(0.0, 0.0, 0.1), (10240.0, 0.25, 0.5), (20480.0, 0.5, 1.0)]
-    assert jq._at(tests, 10000.0) == 0.0  # the last test at or before
-    assert jq._at(tests, 15000.0) == 0.25
-    assert jq._at([], 1.0) != jq._at([], 1.0)  # nan: no test yet
+    assert jq._at(tests, 10000.0, 20480.0) == "0.00"  # the last test at or before
+    assert jq._at(tests, 15000.0, 20480.0) == "0.25"
+    assert jq._at(tests, 21000.0, 20480.0) == "0.50"  # within the budget's rounding
+    assert jq._at(tests, 15000.0, 12000.0) == "-"  # past a run stopped early
+    assert jq._at([], 1.0, 10.0) == "-"  # no test yet
 
 
 def test_table_from_run_records(jq, tmp_path):
@@ -88,5 +90,5 @@ def test_this_projects_runs_beside_with_settings_and_last_q(jq, tmp_path):
     # wins at 4k / 8k (none yet), 12k / 16k (0.2 from 10k), 20k (0.4); Q_tot 40.
     assert row == (
         "| this project's QMIX (`probe`, settings `{}`) | 3 | 64 | 20000 | "
-        "500 | nan | nan | 0.20 | 0.20 | 0.40 | 0.40 | 0.80 | 40.0 |"
+        "500 | - | - | 0.20 | 0.20 | 0.40 | 0.40 | 0.80 | 40.0 |"
     )
