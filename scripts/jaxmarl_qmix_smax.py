@@ -149,7 +149,8 @@ def _tests(record: dict) -> list[tuple[float, float, float]]:
     training and at every update whose count is a multiple of NUM_UPDATES x
     TEST_INTERVAL (its rule; between tests it logs the last test's values again)."""
     config, rows = record["config"], record["metrics"]
-    every = int(config["NUM_UPDATES"] * config["TEST_INTERVAL"])
+    # At least 1: a run of fewer than 1 / TEST_INTERVAL updates tests at each one.
+    every = max(1, int(config["NUM_UPDATES"] * config["TEST_INTERVAL"]))
     out = [(0.0, rows[0][WON], rows[0][RETURN])]
     out += [
         (row["env_step"], row[WON], row[RETURN])

@@ -46,6 +46,12 @@ def test_test_points_follow_the_baselines_rule(jq):
     assert jq._at([], 1.0, 10.0) == "-"  # no test yet
 
 
+def test_a_run_shorter_than_the_test_interval_tests_every_update(jq):
+    record = _record(jq)
+    record["config"]["TEST_INTERVAL"] = 0.05  # 10 updates x 0.05 < 1
+    assert len(jq._tests(record)) == 1 + 10
+
+
 def test_table_from_run_records(jq, tmp_path):
     (tmp_path / "runs").mkdir()
     (tmp_path / "runs" / "h64-s0.json").write_text(json.dumps(_record(jq)))
