@@ -4,21 +4,19 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+
+from tests.file_modules import load_file
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "jaxmarl_qmix_smax.py"
 
 
 @pytest.fixture(scope="module")
 def jq():
-    spec = importlib.util.spec_from_file_location("jaxmarl_qmix_smax", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_file(SCRIPT)
 
 
 def _record(jq, seed: int = 0) -> dict:

@@ -2,21 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+
+from tests.file_modules import load_file
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "epymarl_side_by_side.py"
 
 
 @pytest.fixture(scope="module")
 def sbs():
-    spec = importlib.util.spec_from_file_location("epymarl_side_by_side", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_file(SCRIPT)
 
 
 def _run(out: Path, side: str, seed: int, sps: float, evals, tag=None) -> None:

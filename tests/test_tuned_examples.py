@@ -1,10 +1,11 @@
 """Every tuned example builds a valid config with a stop criterion."""
 
-import importlib.util
 import re
 from pathlib import Path
 
 import pytest
+
+from tests.file_modules import load_file
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "tuned_examples").rglob("*.py"))
@@ -16,9 +17,7 @@ def test_tuned_example_config_validates(path):
         pytest.importorskip("gfootball")
     if path.stem.startswith("smax_"):  # validate() builds the env: needs jaxmarl.
         pytest.importorskip("jaxmarl")
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)  # Nothing runs: training is under __main__.
+    mod = load_file(path)  # Nothing runs: training is under __main__.
     assert "How to run" in mod.__doc__ and "Results: " in mod.__doc__
     # Figures live in results files (they go stale in docstrings): named ones exist.
     named = re.findall(r"results/\S+\.md", mod.__doc__)
