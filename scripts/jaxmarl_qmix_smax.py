@@ -33,11 +33,12 @@ import argparse
 import copy
 import datetime
 import json
-import os
 import sys
 import time
 import types
 from pathlib import Path
+
+from rsp_rllib.experiments.files import atomic_write_bytes
 
 #: What the baseline logs that the table uses (JaxMARL's metric names).
 WON = "test_returned_won_episode"
@@ -139,9 +140,7 @@ def run_one(checkout: Path, args: argparse.Namespace, seed: int, path: Path) -> 
         "date": datetime.date.today().isoformat(),
         "metrics": rows,
     }
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, json.dumps(record).encode())
 
 
 def _tests(record: dict) -> list[tuple[float, float, float]]:
@@ -251,9 +250,7 @@ def table(out: Path, args: argparse.Namespace) -> str:
         "as it ran here, beside other work (not a speed comparison).",
     ]
     text = "\n".join(lines) + "\n"
-    tmp = out / "jaxmarl_qmix.md.tmp"
-    tmp.write_text(text)
-    os.replace(tmp, out / "jaxmarl_qmix.md")
+    atomic_write_bytes(out / "jaxmarl_qmix.md", text.encode())
     return text
 
 
