@@ -181,22 +181,26 @@ def _check_scenario(scenario: Any) -> int:
     return SMAX_SCENARIOS[scenario]
 
 
+def _check_bool(name: str, value: Any) -> bool:
+    """``value`` as a bool; ValueError naming it unless it is True or False."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name}={value!r} is not valid: expected True or False.")
+    return bool(value)
+
+
 def _check_config(
     max_steps: Any,
     enemy_shoots: Any,
     attack_mode: Any,
     won_battle_bonus: Any,
-    normalize_state: Any = False,
+    normalize_state: Any,
 ) -> tuple[int, bool, str, float, bool]:
     """Validates the scenario settings; ValueError naming the bad value."""
     if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)):
         raise ValueError(f"max_steps={max_steps!r} is not valid: expected an int >= 1.")
     if max_steps < 1:
         raise ValueError(f"max_steps={max_steps!r} is not valid: expected an int >= 1.")
-    if not isinstance(enemy_shoots, (bool, np.bool_)):
-        raise ValueError(
-            f"enemy_shoots={enemy_shoots!r} is not valid: expected True or False."
-        )
+    enemy_shoots = _check_bool("enemy_shoots", enemy_shoots)
     if attack_mode not in _ATTACK_MODES:
         raise ValueError(
             f"attack_mode={attack_mode!r} is not valid: expected one of "
@@ -213,16 +217,12 @@ def _check_config(
             f"won_battle_bonus={won_battle_bonus!r} is not valid: expected a finite "
             "number."
         )
-    if not isinstance(normalize_state, (bool, np.bool_)):
-        raise ValueError(
-            f"normalize_state={normalize_state!r} is not valid: expected True or False."
-        )
     return (
         int(max_steps),
-        bool(enemy_shoots),
+        enemy_shoots,
         str(attack_mode),
         float(won_battle_bonus),
-        bool(normalize_state),
+        _check_bool("normalize_state", normalize_state),
     )
 
 
@@ -249,7 +249,7 @@ class _Simulator:
         enemy_shoots: bool,
         attack_mode: str,
         won_battle_bonus: float,
-        normalize_state: bool = False,
+        normalize_state: bool,
     ) -> None:
         import_jaxmarl(f"smax/{scenario}")
         import jax
@@ -273,9 +273,11 @@ class _Simulator:
         self.n_actions = int(env.action_spaces[self.agents[0]].n)
         self.state_dim = int(env.state_size)
         agents = self.agents
-        state_scale = jnp.asarray(
-            state_scale_vector(env) if normalize_state else np.ones(self.state_dim),
-            dtype=jnp.float32,
+        # None: the world state as jaxmarl gives it (the compiled step unchanged).
+        state_scale = (
+            jnp.asarray(state_scale_vector(env), dtype=jnp.float32)
+            if normalize_state
+            else None
         )
 
         def strong(tree: Any) -> Any:
@@ -294,11 +296,12 @@ class _Simulator:
             # last max_steps + 1 steps); here they last exactly max_steps.
             timeout = inner.step >= max_steps
             avail = env.get_avail_actions(state)
+            world_state = obs["world_state"].reshape(-1)
             # One flat float32 vector: a single device-to-numpy transfer per step
             # (eight separate arrays cost ~40% of a step).
             parts = (
                 jnp.stack([obs[a] for a in agents]).reshape(-1),
-                obs["world_state"].reshape(-1) * state_scale,
+                world_state if state_scale is None else world_state * state_scale,
                 jnp.stack([avail[a] for a in agents]).reshape(-1),
                 jnp.stack(
                     [
@@ -432,7 +435,7 @@ def _simulator(
     enemy_shoots: bool,
     attack_mode: str,
     won_battle_bonus: float,
-    normalize_state: bool = False,
+    normalize_state: bool,
 ) -> _Simulator:
     """The process-wide simulator of one scenario setting (compiled once)."""
     return _Simulator(
@@ -524,12 +527,7 @@ class SMAXParallelEnv(ParallelEnv):
         settings = _check_config(
             max_steps, enemy_shoots, attack_mode, won_battle_bonus, normalize_state
         )
-        if not isinstance(strict_actions, (bool, np.bool_)):
-            raise ValueError(
-                f"strict_actions={strict_actions!r} is not valid: expected True or "
-                "False."
-            )
-        self.strict_actions = bool(strict_actions)
+        self.strict_actions = _check_bool("strict_actions", strict_actions)
         self.scenario = scenario
         self.render_mode = None
         self._sim = _simulator(scenario, *settings)
@@ -727,13 +725,10 @@ class SMAXVectorEnv(ArrayVectorEnv):
         if num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         merged = merged_env_config(f"smax/{scenario}", settings, SMAX_DEFAULTS)
-        strict = merged.pop("strict_actions")
-        if not isinstance(strict, (bool, np.bool_)):
-            raise ValueError(
-                f"strict_actions={strict!r} is not valid: expected True or False."
-            )
+        self.strict_actions = _check_bool(
+            "strict_actions", merged.pop("strict_actions")
+        )
         config = _check_config(**merged)
-        self.strict_actions = bool(strict)
         self.scenario = scenario
         self.task_name = f"smax/{scenario}"
         self.num_envs = int(num_envs)
