@@ -179,6 +179,7 @@ def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
 
     from rsp_rllib.experiments.code_version import code_version
 
+    version = code_version()
     dicts: dict[str, dict[str, Any]] = {}
     meta: dict[str, dict[str, Any]] = {}
     for run in exp.runs:
@@ -197,7 +198,7 @@ def param_space(plan: SweepPlan, exp: Experiment) -> dict[str, Any]:
                     else None
                 ),
                 "settings": trial_settings(run_options(plan, run)),
-                "code_version": code_version(),
+                "code_version": version,
                 **run_metadata(run.algo, task),
             }
     first = next(iter(dicts.values()))
