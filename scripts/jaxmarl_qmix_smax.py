@@ -214,6 +214,10 @@ def table(out: Path, args: argparse.Namespace) -> str:
             + " | ".join(_at(tests, m, r["env_steps"]) for m in marks)
             + f" | {max(w for _, w, _ in tests):.2f} | {tests[-1][2]:.2f} | - |"
         )
+    if args.ours:
+        from rsp_rllib.algorithms.qmix import QMIXConfig
+
+        default_hidden = QMIXConfig().rnn_hidden_dim
     for dataset in args.ours or []:
         ours = _ours(Path(dataset), f"smax/{args.map}")
         for (sweep, seed), g in ours.groupby(["sweep", "seed"]):
@@ -226,15 +230,18 @@ def table(out: Path, args: argparse.Namespace) -> str:
                     strict=True,
                 )
             )
-            steps_per_s = g["env_steps"].iloc[-1] / g["time_total_s"].iloc[-1]
+            end = g["env_steps"].iloc[-1]
+            steps_per_s = end / g["time_total_s"].iloc[-1]
             settings = g["settings"].iloc[0]
+            recorded = isinstance(settings, str)
+            overrides = json.loads(settings).get("overrides", {}) if recorded else {}
+            hidden = overrides.get("rnn_hidden_dim", default_hidden)
             q_last = g["q_taken_mean"].iloc[-1]
             lines.append(
                 f"| this project's QMIX (`{sweep}`, settings "
-                f"`{settings if isinstance(settings, str) else '(not recorded)'}`) | "
-                f"{seed} | "
-                f"64 | {g['env_steps'].iloc[-1]:.0f} | {steps_per_s:.0f} | "
-                + " | ".join(_at(tests, m, g["env_steps"].max()) for m in marks)
+                f"`{settings if recorded else '(not recorded)'}`) | {seed} | "
+                f"{hidden} | {end:.0f} | {steps_per_s:.0f} | "
+                + " | ".join(_at(tests, m, end) for m in marks)
                 + f" | {g['eval_win_rate'].max():.2f} | {tests[-1][2]:.2f} | "
                 f"{q_last:.1f} |"
             )
