@@ -92,7 +92,12 @@ def _config(checkout: Path, args: argparse.Namespace, seed: int) -> dict:
         SEED=int(seed),
         WANDB_MODE="record",  # anything but "disabled": metrics go to wandb.log
     )
-    for item in args.set:
+    return apply_sets(config, args.set)
+
+
+def apply_sets(config: dict, items: list[str]) -> dict:
+    """``config`` with each ``KEY=VALUE`` of ``--set`` (JSON, cast to its type)."""
+    for item in items:
         key, _, value = item.partition("=")
         if key not in config:
             raise SystemExit(

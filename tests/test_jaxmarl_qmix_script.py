@@ -96,3 +96,19 @@ def test_this_projects_runs_beside_with_settings_and_last_q(jq, tmp_path):
         "| this project's QMIX (`probe`, settings `{}`) | 3 | 64 | 20000 | "
         "500 | - | - | 0.20 | 0.20 | 0.40 | 0.40 | 0.80 | 40.0 |"
     )
+
+
+def test_set_casts_to_the_configs_type_and_names_an_unknown_key(jq):
+    config = jq.apply_sets({"LR": 5e-5, "HIDDEN_SIZE": 512}, ["HIDDEN_SIZE=64"])
+    assert config == {"LR": 5e-5, "HIDDEN_SIZE": 64}
+    with pytest.raises(SystemExit, match="'HIDEN_SIZE' is not a key of JaxMARL"):
+        jq.apply_sets(config, ["HIDEN_SIZE=64"])
+
+
+def test_a_missing_checkout_is_named(jq, tmp_path, capsys):
+    with pytest.raises(SystemExit) as err:
+        jq.main(["--jaxmarl", str(tmp_path / "nowhere"), "--out", str(tmp_path)])
+    assert err.value.code == 2
+    assert "expected a JaxMARL checkout (with baselines/QLearning)" in (
+        capsys.readouterr().err
+    )
