@@ -63,25 +63,46 @@ def test_cli_qmix_trains_with_one_runner_by_default(tmp_path):
 
 
 def test_qmix_on_smax_makes_pymarl2s_smac_update_cadence_and_reward_scale():
-    """One update per 8 new episodes on SMAX (pymarl2's SMAC setting) and the team
-    reward x10 in the TD targets (SMAC's reward scale), the library's 4 and x1
-    elsewhere; --set wins over both. Needs no simulator: nothing is built."""
-    from rsp_rllib.experiments.train import SMAC_EPISODES_PER_UPDATE, SMAC_REWARD_SCALE
+    """One update per 8 new episodes on SMAX (pymarl2's SMAC setting), the team
+    reward x10 in the TD targets (SMAC's reward scale) and the time limit as
+    terminal (JaxMARL's), the library's 4, x1 and bootstrapping elsewhere; --set
+    wins over all three. Needs no simulator: nothing is built."""
+    from rsp_rllib.experiments.train import (
+        SMAC_EPISODES_PER_UPDATE,
+        SMAC_REWARD_SCALE,
+        SMAC_TIME_LIMIT_TERMINAL,
+    )
 
     assert SMAC_EPISODES_PER_UPDATE == 8 and SMAC_REWARD_SCALE == 10.0
+    assert SMAC_TIME_LIMIT_TERMINAL is True
     for algo in ("qmix", "qmix-rsp", "vdn", "qmix-rsp-nopref"):
         smax = build_config(algo=algo, env="smax/3m", seed=0)
         assert smax.episodes_per_update == SMAC_EPISODES_PER_UPDATE, algo
         assert smax.reward_scale == SMAC_REWARD_SCALE, algo
+        assert smax.time_limit_terminal is SMAC_TIME_LIMIT_TERMINAL, algo
         elsewhere = build_config(algo=algo, env=TASK, seed=0)
-        assert (elsewhere.episodes_per_update, elsewhere.reward_scale) == (4, 1.0)
+        assert (
+            elsewhere.episodes_per_update,
+            elsewhere.reward_scale,
+            elsewhere.time_limit_terminal,
+        ) == (4, 1.0, False)
     kept = build_config(
         algo="qmix",
         env="smax/3m",
         seed=0,
-        options=TrialOptions(overrides={"episodes_per_update": 4, "reward_scale": 1}),
+        options=TrialOptions(
+            overrides={
+                "episodes_per_update": 4,
+                "reward_scale": 1,
+                "time_limit_terminal": False,
+            }
+        ),
     )
-    assert (kept.episodes_per_update, kept.reward_scale) == (4, 1)
+    assert (kept.episodes_per_update, kept.reward_scale, kept.time_limit_terminal) == (
+        4,
+        1,
+        False,
+    )
     # MAPPO variants have no such field and are untouched by it.
     assert not hasattr(
         build_config(algo="mappo", env="smax/3m", seed=0), "episodes_per_update"

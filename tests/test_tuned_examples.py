@@ -26,8 +26,9 @@ def test_tuned_example_config_validates(path):
         assert (ROOT / name).is_file(), name
     assert mod.stop["num_env_steps_sampled_lifetime"] > 0
     mod.config.validate()
-    # The settings the CLI applies per family (rMAPPO on SMAX / GRF, pymarl2's
-    # SMAC update cadence for QMIX on SMAX) are the examples' too.
+    # The settings the CLI applies per family (rMAPPO on SMAX / GRF; pymarl2's
+    # SMAC update cadence, the reward scale and the terminal time limit for QMIX
+    # on SMAX) are the examples' too.
     from rsp_rllib.algorithms.registry import get_algorithm
     from rsp_rllib.experiments.train import family_defaults
 
@@ -36,8 +37,9 @@ def test_tuned_example_config_validates(path):
     for field in ("trunk", "critic_trunk", "value_loss", "death_masking"):
         if hasattr(cli, field):
             assert getattr(mod.config, field) == getattr(cli, field), (path, field)
-    if hasattr(cli, "episodes_per_update"):
-        assert mod.config.episodes_per_update == cli.episodes_per_update, path
+    for field in ("episodes_per_update", "reward_scale", "time_limit_terminal"):
+        if hasattr(cli, field):
+            assert getattr(mod.config, field) == getattr(cli, field), (path, field)
     if mod.config.rsp_options is not None:
         # The default beta (RSPOptions; chosen by results/rsp/beta_sweep.md).
         assert mod.config.rsp_options.beta == cli.rsp_options.beta, path

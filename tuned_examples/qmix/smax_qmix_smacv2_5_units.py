@@ -20,10 +20,11 @@ from rsp_rllib.experiments.tuned import run_tuned_example
 TASK = "smax/smacv2_5_units"
 
 config = QMIXConfig().task(TASK).sharing("shared", agent_id_onehot=True)
-# pymarl2's SMAC update cadence (one update per 8 new episodes) and SMAC's reward
-# scale (team reward x10 in the TD targets), as the CLI runs QMIX on SMAX
-# (rsp_rllib.experiments.train.SMAC_CADENCE_FAMILIES, SMAC_REWARD_SCALE).
-config.training(episodes_per_update=8, reward_scale=10.0)
+# pymarl2's SMAC update cadence (one update per 8 new episodes), SMAC's reward
+# scale (team reward x10 in the TD targets) and the time limit as terminal, as the
+# CLI runs QMIX on SMAX (rsp_rllib.experiments.train.SMAC_CADENCE_FAMILIES,
+# SMAC_REWARD_SCALE, SMAC_TIME_LIMIT_TERMINAL).
+config.training(episodes_per_update=8, reward_scale=10.0, time_limit_terminal=True)
 
 # SMACv2's usual budget is 10M env steps (speed here: results/testbeds/fast_path.md).
 stop = {"num_env_steps_sampled_lifetime": 2_000_000}
