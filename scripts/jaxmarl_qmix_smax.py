@@ -18,10 +18,11 @@ its first 10%, as in the config) with ``--hidden`` as ``HIDDEN_SIZE`` (the confi
 512 is sized for an accelerator) and ``--test-envs`` greedy test episodes every 5% of
 training (``TEST_INTERVAL``), plus any ``--set`` overrides. One jitted call per run,
 compiled first (the compile time is reported apart). Each run writes
-``OUT/runs/h<hidden>-s<seed>.json`` atomically and is skipped when it exists, so the
+``OUT/records/h<hidden>-s<seed>.json`` atomically and is skipped when it exists, so the
 script resumes. ``OUT/jaxmarl_qmix.md`` puts the greedy win rate and return per test
 next to this project's QMIX runs on the same map (``--ours``: sweep datasets such
-as the reproduction's; each (sweep, seed) a row with its settings), read at the
+as the reproduction's; each (sweep, seed) a row with its settings and how it
+treated the time limit), read at the
 same env steps, with this project's Q_tot of the taken actions at the end (the
 scaled team return it estimates is at most 20 on SMAX: a value far above says the
 Q-values diverged).
@@ -178,6 +179,41 @@ def _at(points: list[tuple[float, float, float]], steps: float, end: float) -> s
     return f"{before[-1]:.2f}"
 
 
+#: The run records' folder under ``--out`` (committed with the results: the
+#: project's ignore rules keep ``runs/`` folders, train's checkpoints, out of git).
+RECORDS = "records"
+
+#: The commit that made ``time_limit_terminal=True`` QMIX's default on SMAX
+#: (``SMAC_TIME_LIMIT_TERMINAL``): runs at the default from code before it (or with
+#: no code version recorded) bootstrapped at the time limit.
+TIME_LIMIT_DEFAULT_COMMIT = "a7608d9"
+
+
+def _time_limit(overrides: dict, code_version) -> str:
+    """ "terminal" or "bootstrap": how a run treated SMAX's time limit, from its
+    ``--set`` or else from the code it ran (its ``code_version`` commit against
+    ``TIME_LIMIT_DEFAULT_COMMIT`` in this checkout's history)."""
+    import subprocess
+
+    if "time_limit_terminal" in overrides:
+        return "terminal" if overrides["time_limit_terminal"] else "bootstrap"
+    if not isinstance(code_version, str) or "+g" not in code_version:
+        return "bootstrap"
+    commit = code_version.split("+g", 1)[1].split(".", 1)[0]
+    done = subprocess.run(
+        ["git", "merge-base", "--is-ancestor", TIME_LIMIT_DEFAULT_COMMIT, commit],
+        cwd=Path(__file__).resolve().parent,
+        capture_output=True,
+        text=True,
+    )
+    if done.returncode not in (0, 1):
+        raise SystemExit(
+            f"cannot place code version {code_version!r} in this checkout's history "
+            f"(git: {done.stderr.strip()})"
+        )
+    return "terminal" if done.returncode == 0 else "bootstrap"
+
+
 def _ours(dataset: Path, task: str):
     from rsp_rllib.experiments.sweeps.dataset import read_results
 
@@ -192,9 +228,11 @@ def _ours(dataset: Path, task: str):
 
 
 def table(out: Path, args: argparse.Namespace) -> str:
-    records = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+    records = [
+        json.loads(p.read_text()) for p in sorted((out / RECORDS).glob("*.json"))
+    ]
     if not records:
-        raise SystemExit(f"no runs in {out / 'runs'}")
+        raise SystemExit(f"no runs in {out / RECORDS}")
     marks = [args.steps * f for f in (0.2, 0.4, 0.6, 0.8, 1.0)]
     lines = [
         "# JaxMARL's QMIX on SMAX beside this project's",
@@ -206,15 +244,15 @@ def table(out: Path, args: argparse.Namespace) -> str:
         "steps of 32 trajectories per 2,048 env steps, reward x10, epsilon 1 -> 0.05 "
         "over the first 10% of the steps; here `HIDDEN_SIZE` as given).",
         "",
-        "| run | seed | hidden | env steps | env steps/s | "
+        "| run | time limit | seed | hidden | env steps | env steps/s | "
         + " | ".join(f"win {m / 1e3:.0f}k" for m in marks)
         + " | best win | last return | last Q_tot |",
-        "|---|---:|---:|---:|---:|" + "---:|" * len(marks) + "---:|---:|---:|",
+        "|---|---|---:|---:|---:|---:|" + "---:|" * len(marks) + "---:|---:|---:|",
     ]
     for r in records:
         tests = _tests(r)
         lines.append(
-            f"| JaxMARL QMIX | {r['seed']} | {r['config']['HIDDEN_SIZE']} | "
+            f"| JaxMARL QMIX | terminal | {r['seed']} | {r['config']['HIDDEN_SIZE']} | "
             f"{r['env_steps']:.0f} | {r['env_steps_per_s']:.0f} | "
             + " | ".join(_at(tests, m, r["env_steps"]) for m in marks)
             + f" | {max(w for _, w, _ in tests):.2f} | {tests[-1][2]:.2f} | - |"
@@ -244,7 +282,8 @@ def table(out: Path, args: argparse.Namespace) -> str:
             q_last = g["q_taken_mean"].iloc[-1]
             lines.append(
                 f"| this project's QMIX (`{sweep}`, settings "
-                f"`{settings if recorded else '(not recorded)'}`) | {seed} | "
+                f"`{settings if recorded else '(not recorded)'}`) | "
+                f"{_time_limit(overrides, g['code_version'].iloc[0])} | {seed} | "
                 f"{hidden} | {end:.0f} | {steps_per_s:.0f} | "
                 + " | ".join(_at(tests, m, end) for m in marks)
                 + f" | {g['eval_win_rate'].max():.2f} | {tests[-1][2]:.2f} | "
@@ -259,7 +298,11 @@ def table(out: Path, args: argparse.Namespace) -> str:
         "project tests 32 greedy episodes every 50k env steps. Returns are SMAX's "
         "unscaled team return (at most 2). Env steps/s: JaxMARL's one jitted call "
         "(compile apart), this project's training time with its evaluations; each "
-        "as it ran here, beside other work (not a speed comparison).",
+        "as it ran here, beside other work (not a speed comparison). `time limit`: "
+        "\"terminal\" ends the TD targets at an episode's time limit (JaxMARL's rule, "
+        "and this project's default for QMIX on SMAX from commit "
+        f"{TIME_LIMIT_DEFAULT_COMMIT}), "
+        '"bootstrap" bootstraps there (its setting or the code it ran).',
     ]
     text = "\n".join(lines) + "\n"
     atomic_write_bytes(out / "jaxmarl_qmix.md", text.encode())
@@ -281,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--table-only", action="store_true")
     args = p.parse_args(argv)
-    (args.out / "runs").mkdir(parents=True, exist_ok=True)
+    (args.out / RECORDS).mkdir(parents=True, exist_ok=True)
     if not args.table_only:
         if (
             args.jaxmarl is None
@@ -292,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
                 "(with baselines/QLearning)"
             )
         for seed in args.seeds:
-            path = args.out / "runs" / f"h{args.hidden}-s{seed}.json"
+            path = args.out / RECORDS / f"h{args.hidden}-s{seed}.json"
             if path.exists():
                 print(f"seed {seed}: {path} exists, kept", flush=True)
                 continue

@@ -51,19 +51,19 @@ def test_a_run_shorter_than_the_test_interval_tests_every_update(jq):
 
 
 def test_table_from_run_records(jq, tmp_path):
-    (tmp_path / "runs").mkdir()
-    (tmp_path / "runs" / "h64-s0.json").write_text(json.dumps(_record(jq)))
+    (tmp_path / jq.RECORDS).mkdir()
+    (tmp_path / jq.RECORDS / "h64-s0.json").write_text(json.dumps(_record(jq)))
     args = argparse.Namespace(map="smacv2_5_units", steps=20480, hidden=64, ours=None)
     text = jq.table(tmp_path, args)
     row = next(line for line in text.splitlines() if line.startswith("| JaxMARL"))
     # win at 20% .. 100% of 20,480 steps; best 0.50; last return 1.00.
-    assert row == ("| JaxMARL QMIX | 0 | 64 | 20480 | 1000 | 0.00 | 0.00 | 0.25 | "
-                   "0.25 | 0.50 | 0.50 | 1.00 | - |")  # fmt: skip
+    assert row == ("| JaxMARL QMIX | terminal | 0 | 64 | 20480 | 1000 | 0.00 | "
+                   "0.00 | 0.25 | 0.25 | 0.50 | 0.50 | 1.00 | - |")  # fmt: skip
     assert (tmp_path / "jaxmarl_qmix.md").read_text() == text
 
 
 def test_no_runs_is_a_clear_error(jq, tmp_path):
-    (tmp_path / "runs").mkdir()
+    (tmp_path / jq.RECORDS).mkdir()
     args = argparse.Namespace(map="m", steps=1, hidden=64, ours=None)
     with pytest.raises(SystemExit, match="no runs in"):
         jq.table(tmp_path, args)
@@ -83,8 +83,8 @@ def test_this_projects_runs_beside_with_settings_and_last_q(jq, tmp_path):
             row.update(eval_win_rate=i / 10, eval_episode_return_mean=i / 5)
         rows.append(row)
     write_results(pd.DataFrame(rows), str(tmp_path / "ds"), "probe")
-    (tmp_path / "runs").mkdir()
-    (tmp_path / "runs" / "h64-s0.json").write_text(json.dumps(_record(jq)))
+    (tmp_path / jq.RECORDS).mkdir()
+    (tmp_path / jq.RECORDS / "h64-s0.json").write_text(json.dumps(_record(jq)))
     args = argparse.Namespace(
         map="m", steps=20000, hidden=64, ours=[str(tmp_path / "ds")]
     )
@@ -93,7 +93,7 @@ def test_this_projects_runs_beside_with_settings_and_last_q(jq, tmp_path):
     )
     # wins at 4k / 8k (none yet), 12k / 16k (0.2 from 10k), 20k (0.4); Q_tot 40.
     assert row == (
-        "| this project's QMIX (`probe`, settings `{}`) | 3 | 64 | 20000 | "
+        "| this project's QMIX (`probe`, settings `{}`) | bootstrap | 3 | 64 | 20000 | "
         "500 | - | - | 0.20 | 0.20 | 0.40 | 0.40 | 0.80 | 40.0 |"
     )
 
@@ -112,3 +112,45 @@ def test_a_missing_checkout_is_named(jq, tmp_path, capsys):
     assert "expected a JaxMARL checkout (with baselines/QLearning)" in (
         capsys.readouterr().err
     )
+
+
+def test_time_limit_from_the_setting_or_the_code_that_ran(jq):
+    """A --set wins; a run with no code version recorded predates the default; a
+    recorded commit is placed against the commit that changed the default."""
+    import subprocess
+
+    assert jq._time_limit({"time_limit_terminal": True}, None) == "terminal"
+    assert jq._time_limit({"time_limit_terminal": False}, "0.1.0+gffff") == "bootstrap"
+    assert jq._time_limit({}, None) == "bootstrap"
+    assert jq._time_limit({}, "0.1.0") == "bootstrap"
+    change = jq.TIME_LIMIT_DEFAULT_COMMIT
+    root = Path(jq.__file__).resolve().parent
+    known = subprocess.run(
+        ["git", "cat-file", "-e", f"{change}^"], cwd=root, capture_output=True
+    )
+    if known.returncode != 0:
+        pytest.skip(f"this checkout lacks commit {change} and its parent (shallow?)")
+    parent = subprocess.run(
+        ["git", "rev-parse", "--short=12", f"{change}^"],
+        cwd=root, capture_output=True, text=True, check=True,
+    ).stdout.strip()  # fmt: skip
+    assert jq._time_limit({}, f"0.1.0+g{change}") == "terminal"
+    assert jq._time_limit({}, f"0.1.0+g{change}.dirty") == "terminal"
+    assert jq._time_limit({}, f"0.1.0+g{parent}") == "bootstrap"
+    with pytest.raises(SystemExit, match="cannot place code version"):
+        jq._time_limit({}, "0.1.0+gzzzzzzz")
+
+
+def test_run_records_are_not_ignored_by_git(jq):
+    """The records are the results: git must not ignore their folder (it once was
+    ``runs/``, which the ignore rules keep out, and the records were lost)."""
+    import subprocess
+
+    root = Path(jq.__file__).resolve().parent.parent
+    path = f"results/qmix/jaxmarl/{jq.RECORDS}/h64-s0.json"
+    done = subprocess.run(
+        ["git", "check-ignore", "-q", path], cwd=root, capture_output=True
+    )
+    if done.returncode == 128:
+        pytest.skip("not a git checkout")
+    assert done.returncode == 1, f"{path} is ignored by git"
