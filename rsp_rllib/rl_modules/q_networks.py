@@ -213,8 +213,8 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
             actions = actions.unsqueeze(1)
         return {Columns.ACTIONS: actions, Columns.STATE_OUT: state_out}
 
-    def _joint_forward(self, net: nn.Module, batch: dict[str, Any]) -> dict[str, Any]:
-        """Train layout: ``[B, T, n, ...]`` -> q ``[B, T, n, A]`` (+ gate)."""
+    def _joint_inputs(self, batch: dict[str, Any]) -> _JointInputs:
+        """The agent network's inputs of a joint train batch (:class:`_JointInputs`)."""
         x, _ = self._split_obs(batch)
         if x.dim() != 4 or x.shape[2] != self.n_agents:
             raise ValueError(
@@ -223,6 +223,7 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
                 f"{tuple(x.shape)}"
             )
         b, t, n, _ = x.shape
+        prev = None
         if self.cfg["obs_last_action"]:
             # pymarl2's _build_inputs: step s sees the one-hot of action s-1 (zeros
             # at s = 0); the final observation (s = T) sees the last action taken.
@@ -230,19 +231,31 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
             prev = torch.full((b, t, n), -1, dtype=torch.long, device=x.device)
             k = min(t - 1, acts.shape[1])
             prev[:, 1 : k + 1] = acts[:, :k]
-            x = torch.cat([x, self._one_hot(prev)], dim=-1)
-        rows = x.permute(0, 2, 1, 3).reshape(b * n, t, self.in_dim)
-        idx = torch.arange(n, device=x.device).repeat(b).unsqueeze(1).expand(b * n, t)
-        state0 = {k: v.to(x.device).expand(b * n, -1) for k, v in self._initial.items()}
-        mask = batch.get(Columns.LOSS_MASK)
-        if mask is None or b < 2 * LENGTH_BUCKETS:
-            q, _, extra = net(rows, idx, state0)
-            gate = extra.get("gate")
+        return _JointInputs(
+            x, prev, batch.get(Columns.LOSS_MASK), self._initial, self.n_actions
+        )
+
+    def _joint_forward(
+        self, net: nn.Module, batch: dict[str, Any], *, reuse: bool = False
+    ) -> dict[str, Any]:
+        """Train layout: ``[B, T, n, ...]`` -> q ``[B, T, n, A]`` (+ gate).
+
+        The inputs are built once per batch for the online and the target pass: a
+        call keeps them, and a ``reuse`` call on the same batch (the same tensors)
+        takes them instead of building them again, then lets them go.
+        """
+        key = _batch_key(batch)
+        kept = self.__dict__.pop("_kept_joint_inputs", None)
+        if reuse and kept is not None and _same_batch(kept[0], key):
+            inputs = kept[1]
         else:
-            q, gate = _bucketed_forward(net, rows, idx, state0, mask, n)
-        out = {C.Q_VALUES: q.view(b, n, t, -1).permute(0, 2, 1, 3)}
+            inputs = self._joint_inputs(batch)
+            if not reuse:
+                self.__dict__["_kept_joint_inputs"] = (key, inputs)
+        q, gate = inputs.run(net)
+        out = {C.Q_VALUES: q.permute(0, 2, 1, 3)}
         if gate is not None:
-            out[C.GATE] = gate.view(b, n, t).permute(0, 2, 1)
+            out[C.GATE] = gate.permute(0, 2, 1)
         return out
 
     # -- forward passes ----------------------------------------------------------------
@@ -266,65 +279,128 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
 
     @override(TargetNetworkAPI)
     def forward_target(self, batch: dict[str, Any]) -> dict[str, Any]:
-        """Target network on the joint train layout: ``q_values`` ``[B, T, n, A]``."""
-        return self._joint_forward(self._target_net, batch)
+        """Target network on the joint train layout: ``q_values`` ``[B, T, n, A]``
+        (with the inputs of the last ``forward_train`` when it had this batch)."""
+        return self._joint_forward(self._target_net, batch, reuse=True)
 
 
 #: Length groups of a train batch's episodes (see :func:`_bucketed_forward`).
 LENGTH_BUCKETS = 4
 
 
-def _bucketed_forward(
-    net: nn.Module,
-    rows: torch.Tensor,
-    idx: torch.Tensor,
-    state0: dict[str, torch.Tensor],
-    mask: torch.Tensor,
-    n: int,
-) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """The agent network over a train batch, without the padding's work.
+def _batch_key(batch: dict[str, Any]) -> tuple[Any, ...]:
+    """The tensors of a joint train batch that its inputs are built from (kept
+    with the inputs, so that no other tensor can take their ids meanwhile)."""
+    obs = batch[Columns.OBS]
+    obs = obs.get(C.OBS_KEY) if isinstance(obs, dict) else obs
+    return (obs, batch.get(Columns.ACTIONS), batch.get(Columns.LOSS_MASK))
+
+
+def _same_batch(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
+    return all(x is y for x, y in zip(a, b, strict=True))
+
+
+def _episodes(t: torch.Tensor, episodes: torch.Tensor | None) -> torch.Tensor:
+    """Rows ``episodes`` of ``t`` (dim 0), or ``t`` itself for None."""
+    return t if episodes is None else torch.index_select(t, 0, episodes)
+
+
+class _JointInputs:
+    """The agent network's inputs of one joint train batch, without the padding.
 
     A batch pads every episode to the longest one's ``T + 1`` observations; on
     SMAX most episodes are far shorter than the 100-step limit that some reach, so
-    the GRU would spend most of its time on padding. Here the episodes are sorted
-    by length and split into :data:`LENGTH_BUCKETS` groups, and each group runs
-    only up to its own longest episode. Every valid step gets the Q-values (and
-    gate) of the padded forward pass (the GRU at step s reads steps <= s only; up
-    to float rounding of the smaller matrix products). Padding beyond a group's
-    longest episode gets zeros instead of values computed from zero inputs; every
-    use of padded steps is masked.
+    the GRU would spend most of its time on padding. With a ``LOSS_MASK`` (and at
+    least ``2 * LENGTH_BUCKETS`` episodes) the episodes are sorted by length and
+    split into :data:`LENGTH_BUCKETS` groups, and each group runs only up to its own
+    longest episode. Every valid step gets the Q-values (and gate) of the padded
+    forward pass (the GRU at step s reads steps <= s only; up to float rounding of
+    the smaller matrix products). Padding beyond a group's longest episode gets
+    zeros instead of values computed from zero inputs; every use of padded steps is
+    masked.
+
+    Each group's rows (one per (episode, agent), episode-major, the last action's
+    one-hot appended) are gathered in one copy; :meth:`run` runs a network over
+    them, so the online and the target network share them.
 
     Args:
-        rows: ``[B * n, T + 1, D]`` per (episode, agent) inputs, episode-major.
-        idx: ``[B * n, T + 1]`` agent indices.
-        state0: Initial states ``[B * n, H]``.
-        mask: ``[B, T]`` valid steps (``LOSS_MASK``).
-        n: Agents per episode.
-
-    Returns:
-        Q ``[B * n, T + 1, A]`` and the gate ``[B * n, T + 1]`` (or None).
+        x: Observations ``[B, T + 1, n, L]``.
+        prev: The previous action of each step ``[B, T + 1, n]`` (-1: none), or
+            None (no last-action input).
+        mask: ``[B, T]`` valid steps, or None (one group, padding included).
+        initial: The network's initial state (one row per key).
+        n_actions: Actions A (the one-hot width).
     """
-    t = rows.shape[1]
-    lengths = (mask.sum(1).long() + 1).clamp(max=t)  # Valid observations.
-    order = torch.argsort(lengths)
-    agents = torch.arange(n, device=rows.device)
-    qs, gates, row_order = [], [], []
-    for group in torch.tensor_split(order, LENGTH_BUCKETS):
-        if group.numel() == 0:
-            continue
-        t_g = int(lengths[group].max())
-        r = (group.unsqueeze(1) * n + agents).reshape(-1)
-        q_g, _, extra = net(
-            rows[r, :t_g], idx[r, :t_g], {k: v[r] for k, v in state0.items()}
-        )
-        qs.append(nn.functional.pad(q_g, (0, 0, 0, t - t_g)))
-        if "gate" in extra:
-            gates.append(nn.functional.pad(extra["gate"], (0, t - t_g)))
-        row_order.append(r)
-    inverse = torch.argsort(torch.cat(row_order))
-    q = torch.cat(qs)[inverse]
-    gate = torch.cat(gates)[inverse] if gates else None
-    return q, gate
+
+    def __init__(
+        self,
+        x: torch.Tensor,
+        prev: torch.Tensor | None,
+        mask: torch.Tensor | None,
+        initial: dict[str, torch.Tensor],
+        n_actions: int,
+    ) -> None:
+        b, t, n, obs_dim = x.shape
+        self.shape = (b, n, t)
+        if mask is None or b < 2 * LENGTH_BUCKETS:
+            groups = [(None, t)]
+        else:
+            lengths = (mask.sum(1).long() + 1).clamp(max=t)  # Valid observations.
+            order = torch.argsort(lengths)
+            groups = [
+                (g, int(lengths[g].max()))
+                for g in torch.tensor_split(order, LENGTH_BUCKETS)
+                if g.numel() > 0
+            ]
+        in_dim = obs_dim + (0 if prev is None else n_actions)
+        agent_major = x.permute(0, 2, 1, 3)  # [B, n, T + 1, L], a view
+        self.groups = []
+        for episodes, t_g in groups:
+            g = b if episodes is None else int(episodes.numel())
+            # [G, n, t_g, L]: contiguous after index_select (one copy), a view of
+            # all episodes otherwise (copied once by the reshape below).
+            obs = _episodes(agent_major[:, :, :t_g], episodes)
+            if prev is None:
+                rows = obs
+            else:
+                rows = x.new_empty(g, n, t_g, in_dim)
+                rows[..., :obs_dim] = obs
+                last = _episodes(prev.permute(0, 2, 1)[:, :, :t_g], episodes)
+                rows[..., obs_dim:] = nn.functional.one_hot(
+                    last.clamp(min=0), n_actions
+                ).to(rows.dtype) * (last >= 0).unsqueeze(-1)
+            idx = torch.arange(n, device=x.device).repeat(g).unsqueeze(1)
+            state0 = {k: v.to(x.device).expand(g * n, -1) for k, v in initial.items()}
+            self.groups.append(
+                (
+                    episodes,
+                    rows.reshape(g * n, t_g, in_dim),
+                    idx.expand(g * n, t_g),
+                    state0,
+                )
+            )
+
+    def run(self, net: nn.Module) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``net`` over the rows: Q ``[B, n, T + 1, A]`` and the gate
+        ``[B, n, T + 1]`` (or None), zeros past each group's longest episode."""
+        b, n, t = self.shape
+        if len(self.groups) == 1 and self.groups[0][0] is None:
+            _, rows, idx, state0 = self.groups[0]
+            q, _, extra = net(rows, idx, state0)
+            gate = extra.get("gate")
+            return q.view(b, n, t, -1), None if gate is None else gate.view(b, n, t)
+        q_out = gate_out = None
+        for episodes, rows, idx, state0 in self.groups:
+            g, t_g = int(episodes.numel()), rows.shape[1]
+            q_g, _, extra = net(rows, idx, state0)
+            if q_out is None:
+                q_out = q_g.new_zeros(b, n, t, q_g.shape[-1])
+                if "gate" in extra:
+                    gate_out = q_g.new_zeros(b, n, t)
+            q_out[episodes, :, :t_g] = q_g.view(g, n, t_g, -1)
+            if gate_out is not None:
+                gate_out[episodes, :, :t_g] = extra["gate"].view(g, n, t_g)
+        return q_out, gate_out
 
 
 class SharedRecurrentQModule(RecurrentQModule):

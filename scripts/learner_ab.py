@@ -1,0 +1,210 @@
+"""A learner change against the code before it: the same batch, the same numbers,
+the seconds of an update, interleaved.
+
+Usage:
+    python scripts/learner_ab.py --base REV [--algos qmix qmix-rsp]
+        [--task smax/smacv2_5_units] [--updates 5] [--rounds 3] [--seed 0]
+        [--out results/testbeds/learner_ab/NAME.md] [--note TEXT]
+
+``REV`` is a git revision of this repository (e.g. the commit before a change);
+it is checked out into a temporary worktree (removed afterwards) and compared with
+this checkout. For each algorithm, each round runs one process per checkout (base
+first, then this one): it builds the CLI's config of the algorithm on ``--task``
+(CPU, 0 env runners, one torch thread, ``--seed``), fills QMIX's replay / samples
+MAPPO's train batch as ``rsp_rllib.experiments.learner_check`` does, makes 3
+updates on that batch (their losses and a checksum of the weights after them are
+the "numbers"), then times ``--updates`` more. The table gives the seconds per
+update of each checkout per round, their ratio, the medians, and whether the
+numbers are identical (they must be, for a change that only makes an update
+faster). Written atomically; the processes print one JSON line each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def worker(algo: str, task: str, updates: int, seed: int) -> dict:
+    """One checkout's numbers and seconds (run with that checkout importable)."""
+    import time
+
+    import ray
+    import torch
+
+    from rsp_rllib.algorithms.registry import get_algorithm
+    from rsp_rllib.experiments import learner_check as lc
+    from rsp_rllib.experiments.iteration import stop_algorithm
+    from rsp_rllib.experiments.train import build_config, validated
+
+    torch.set_num_threads(1)
+    base = get_algorithm(algo).base
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        config = build_config(algo=algo, env=task, seed=seed, eval_every_steps=None)
+        config.env_runners(num_env_runners=0)
+        algorithm = validated(config).build_algo()
+        try:
+            batch = lc._qmix_batch if base == "qmix" else lc._mappo_batch
+            update, env_steps = batch(algorithm)
+            group = algorithm.learner_group
+            losses = [lc._losses(update(group, False), base) for _ in range(3)]
+            weights = lc._weights(group)
+            checksum = sum(float(abs(v).sum()) for v in weights.values())
+            t0 = time.perf_counter()
+            for _ in range(updates):
+                update(group, False)
+            seconds = (time.perf_counter() - t0) / updates
+        finally:
+            stop_algorithm(algorithm)
+    finally:
+        ray.shutdown()
+    return {
+        "env_steps": env_steps,
+        "losses": losses,
+        "weights_checksum": repr(checksum),
+        "s_per_update": seconds,
+    }
+
+
+def _run(checkout: Path, args: argparse.Namespace, algo: str) -> dict:
+    """``worker`` in a fresh process that imports rsp_rllib from ``checkout``."""
+    env = {**os.environ, "PYTHONPATH": str(checkout)}
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--worker",
+        algo,
+        "--task",
+        args.task,
+        "--updates",
+        str(args.updates),
+        "--seed",
+        str(args.seed),
+    ]
+    done = subprocess.run(cmd, cwd=checkout, env=env, capture_output=True, text=True)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        raise SystemExit(
+            f"{algo} in {checkout} failed (exit {done.returncode}):\n"
+            + done.stderr[-3000:]
+        )
+    return json.loads(lines[-1])
+
+
+def table(
+    args: argparse.Namespace, base_rev: str, new_version: str, results: dict
+) -> str:
+    """The Markdown report of ``results[algo] = [(base, new), ...]`` (per round)."""
+    lines = [
+        f"# {', '.join(results)} learner update: {base_rev} against {new_version}",
+        "",
+        f"Written by `python scripts/learner_ab.py --base {base_rev} --algos "
+        f"{' '.join(results)} --task {args.task} --updates {args.updates} "
+        f"--rounds {args.rounds} --seed {args.seed}` on "
+        f"{datetime.date.today().isoformat()}"
+        + (f" ({args.note})" if args.note else "")
+        + ". Seconds per learner update on one batch (one torch thread), each "
+        "checkout in its own process per round, base first; numbers = the losses "
+        "of 3 updates and a checksum of the weights after them.",
+        "",
+        "| algo | batch env steps | round | base s/update | new s/update | "
+        "base / new | numbers identical |",
+        "|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for algo, rounds in results.items():
+        for i, (a, b) in enumerate(rounds):
+            same = a["losses"] == b["losses"] and (
+                a["weights_checksum"] == b["weights_checksum"]
+            )
+            lines.append(
+                f"| {algo} | {a['env_steps']} | {i} | {a['s_per_update']:.3f} | "
+                f"{b['s_per_update']:.3f} | "
+                f"{a['s_per_update'] / b['s_per_update']:.2f} | "
+                f"{'yes' if same else 'NO'} |"
+            )
+        ma = statistics.median(a["s_per_update"] for a, _ in rounds)
+        mb = statistics.median(b["s_per_update"] for _, b in rounds)
+        lines.append(f"| {algo} | | median | {ma:.3f} | {mb:.3f} | {ma / mb:.2f} | |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(usage=__doc__)
+    p.add_argument("--base", help="git revision to compare this checkout with")
+    p.add_argument("--algos", nargs="+", default=["qmix", "qmix-rsp"])
+    p.add_argument("--task", default="smax/smacv2_5_units")
+    p.add_argument("--updates", type=int, default=5)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="Markdown file (default: print)")
+    p.add_argument("--note", default="", help="a line on the conditions (load)")
+    p.add_argument("--worker", metavar="ALGO", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.worker:
+        print(json.dumps(worker(args.worker, args.task, args.updates, args.seed)))
+        return 0
+    if not args.base:
+        p.error("--base REV is required")
+    for name in ("updates", "rounds"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    rev = subprocess.run(
+        ["git", "rev-parse", "--short", f"{args.base}^{{commit}}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    if rev.returncode != 0:
+        p.error(f"--base {args.base!r} is not a commit of this repository")
+    base_rev = rev.stdout.strip()
+    tmp = Path(tempfile.mkdtemp(prefix="learner-ab-"))
+    worktree = tmp / "base"
+    subprocess.run(
+        ["git", "worktree", "add", "--detach", str(worktree), base_rev],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    )
+    try:
+        results: dict[str, list] = {a: [] for a in args.algos}
+        for r in range(args.rounds):
+            for algo in args.algos:
+                a, b = _run(worktree, args, algo), _run(ROOT, args, algo)
+                results[algo].append((a, b))
+                print(
+                    f"round {r} {algo}: base {a['s_per_update']:.3f} s, new "
+                    f"{b['s_per_update']:.3f} s",
+                    flush=True,
+                )
+    finally:
+        subprocess.run(
+            ["git", "worktree", "remove", "--force", str(worktree)],
+            cwd=ROOT,
+            capture_output=True,
+        )
+        shutil.rmtree(tmp, ignore_errors=True)
+    from rsp_rllib.experiments.code_version import code_version
+
+    text = table(args, base_rev, code_version(), results)
+    if args.out:
+        from rsp_rllib.experiments.files import atomic_write_bytes
+
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(Path(args.out), text.encode())
+    print(text, end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""scripts/learner_ab.py: its table and its argument errors (the A/B runs
+themselves build algorithms: the script is run by hand, results/README.md)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pytest
+
+from tests.file_modules import load_file
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "learner_ab.py"
+
+
+@pytest.fixture(scope="module")
+def ab():
+    return load_file(SCRIPT, "learner_ab")
+
+
+def _result(seconds: float, loss: float = 1.5, checksum: str = "2.0") -> dict:
+    return {
+        "env_steps": 100,
+        "losses": [{"shared/loss": loss}],
+        "weights_checksum": checksum,
+        "s_per_update": seconds,
+    }
+
+
+def test_table_gives_ratios_medians_and_whether_the_numbers_agree(ab):
+    args = argparse.Namespace(task="smax/3m", updates=5, rounds=3, seed=0, note="")
+    results = {
+        "qmix": [
+            (_result(0.6), _result(0.4)),
+            (_result(0.5), _result(0.5)),
+            (_result(0.9), _result(0.3)),
+        ],
+        "qmix-rsp": [(_result(0.5), _result(0.5, checksum="2.1"))],
+    }
+    text = ab.table(args, "abc1234", "0.1.0+gdef", results)
+    lines = text.splitlines()
+    assert lines[0] == "# qmix, qmix-rsp learner update: abc1234 against 0.1.0+gdef"
+    assert "| qmix | 100 | 0 | 0.600 | 0.400 | 1.50 | yes |" in lines
+    assert "| qmix | | median | 0.600 | 0.400 | 1.50 | |" in lines
+    # Other weights after the same losses: not the same numbers.
+    assert "| qmix-rsp | 100 | 0 | 0.500 | 0.500 | 1.00 | NO |" in lines
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        ([], "--base REV is required"),
+        (["--base", "HEAD", "--updates", "0"], "--updates must be >= 1"),
+        (["--base", "no-such-revision-xyz"], "is not a commit of this repository"),
+    ],
+)
+def test_bad_arguments_are_named(ab, argv, message, capsys):
+    with pytest.raises(SystemExit):
+        ab.main(argv)
+    assert message in capsys.readouterr().err
