@@ -375,7 +375,7 @@ class _JointInputs:
                 (
                     episodes,
                     rows.reshape(g * n, t_g, in_dim),
-                    idx.expand(g * n, t_g),
+                    idx.expand(g * n, t_g).contiguous(),
                     state0,
                 )
             )
