@@ -184,8 +184,8 @@ def _at(points: list[tuple[float, float, float]], steps: float, end: float) -> s
 RECORDS = "records"
 
 #: The commit that made ``time_limit_terminal=True`` QMIX's default on SMAX
-#: (``SMAC_TIME_LIMIT_TERMINAL``): runs at the default from code before it (or with
-#: no code version recorded) bootstrapped at the time limit.
+#: (``QMIX_TIME_LIMIT_TERMINAL_FAMILIES``): runs at the default from code before
+#: it (or with no code version recorded) bootstrapped at the time limit.
 TIME_LIMIT_DEFAULT_COMMIT = "a7608d9"
 
 

@@ -65,21 +65,26 @@ def test_cli_qmix_trains_with_one_runner_by_default(tmp_path):
 def test_qmix_on_smax_makes_pymarl2s_smac_update_cadence_and_reward_scale():
     """One update per 8 new episodes on SMAX (pymarl2's SMAC setting), the team
     reward x10 in the TD targets (SMAC's reward scale) and the time limit as
-    terminal (JaxMARL's), the library's 4, x1 and bootstrapping elsewhere; --set
-    wins over all three. Needs no simulator: nothing is built."""
+    terminal (JaxMARL's; on GRF too, as CDS's envs), the library's 4, x1 and
+    bootstrapping elsewhere; --set wins over all three. Needs no simulator:
+    nothing is built."""
     from rsp_rllib.experiments.train import (
+        QMIX_TIME_LIMIT_TERMINAL_FAMILIES,
         SMAC_EPISODES_PER_UPDATE,
         SMAC_REWARD_SCALE,
-        SMAC_TIME_LIMIT_TERMINAL,
     )
 
     assert SMAC_EPISODES_PER_UPDATE == 8 and SMAC_REWARD_SCALE == 10.0
-    assert SMAC_TIME_LIMIT_TERMINAL is True
+    assert QMIX_TIME_LIMIT_TERMINAL_FAMILIES == ("smax", "grf")
     for algo in ("qmix", "qmix-rsp", "vdn", "qmix-rsp-nopref"):
         smax = build_config(algo=algo, env="smax/3m", seed=0)
         assert smax.episodes_per_update == SMAC_EPISODES_PER_UPDATE, algo
         assert smax.reward_scale == SMAC_REWARD_SCALE, algo
-        assert smax.time_limit_terminal is SMAC_TIME_LIMIT_TERMINAL, algo
+        assert smax.time_limit_terminal is True, algo
+        # GRF: the time limit terminal (CDS's GRF envs), the library's cadence.
+        grf = build_config(algo=algo, env="grf/academy_3_vs_1_with_keeper", seed=0)
+        assert (grf.episodes_per_update, grf.reward_scale) == (4, 1.0), algo
+        assert grf.time_limit_terminal is True, algo
         elsewhere = build_config(algo=algo, env=TASK, seed=0)
         assert (
             elsewhere.episodes_per_update,

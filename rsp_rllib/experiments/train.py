@@ -133,30 +133,35 @@ SMAC_EPISODES_PER_UPDATE = 8
 #: Q-learning baselines do on SMAX (their ``REW_SCALE``). The TD targets only:
 #: returns and win rates are reported unscaled. Evidence: results/qmix/reward_scale.md.
 SMAC_REWARD_SCALE = 10.0
-#: [decision] QMIX on ``SMAC_CADENCE_FAMILIES`` treats the episode's time limit as
-#: terminal (``time_limit_terminal``), as JaxMARL's Q-learning baselines do on SMAX;
+#: [decision] Task families whose QMIX runs treat the episode's time limit as
+#: terminal (``time_limit_terminal``). SMAX: as JaxMARL's Q-learning baselines do;
 #: bootstrapping there (pymarl2's and the library's default) let Q_tot climb far
 #: above any return a battle can give, and QMIX did not learn to win where
-#: JaxMARL's QMIX did. Evidence: results/qmix/jaxmarl/README.md.
-SMAC_TIME_LIMIT_TERMINAL = True
+#: JaxMARL's QMIX did (evidence: results/qmix/jaxmarl/README.md). GRF: as CDS's
+#: pymarl GRF envs do, where the paper's GRF QMIX baselines come from (done at the
+#: 150-step limit without pymarl's ``episode_limit`` flag, so pymarl's runner
+#: records a terminal step); MAPPO ends its advantages there too (docs/method.md).
+QMIX_TIME_LIMIT_TERMINAL_FAMILIES = ("smax", "grf")
 
 
 def family_defaults(config: Any, env: str, trunk: str | None = None) -> None:
     """Applies the harness's per-family settings to a fresh registry config:
     rMAPPO for MAPPO variants whose ``trunk`` is "gru" (None: by
-    :func:`default_mappo_trunk`), pymarl2's SMAC update cadence, SMAC's reward
-    scale and a terminal time limit for QMIX variants on
-    ``SMAC_CADENCE_FAMILIES``. The tuned examples of those families set the same
-    by hand."""
+    :func:`default_mappo_trunk`), pymarl2's SMAC update cadence and SMAC's reward
+    scale for QMIX variants on ``SMAC_CADENCE_FAMILIES``, a terminal time limit
+    for them on ``QMIX_TIME_LIMIT_TERMINAL_FAMILIES``. The tuned examples of those
+    families set the same by hand."""
     if hasattr(config, "recurrent") and (trunk or default_mappo_trunk(env)) == "gru":
         config.recurrent()
     family = env.split("/", 1)[0]
-    if hasattr(config, "episodes_per_update") and family in SMAC_CADENCE_FAMILIES:
+    qmix = hasattr(config, "episodes_per_update")
+    if qmix and family in SMAC_CADENCE_FAMILIES:
         config.training(
             episodes_per_update=SMAC_EPISODES_PER_UPDATE,
             reward_scale=SMAC_REWARD_SCALE,
-            time_limit_terminal=SMAC_TIME_LIMIT_TERMINAL,
         )
+    if qmix and family in QMIX_TIME_LIMIT_TERMINAL_FAMILIES:
+        config.training(time_limit_terminal=True)
 
 
 def default_mappo_trunk(env: str) -> str:

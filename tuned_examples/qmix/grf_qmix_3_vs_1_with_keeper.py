@@ -23,6 +23,9 @@ TASK = "grf/academy_3_vs_1_with_keeper"
 ENV_CONFIG = {"checkpoint_reward": True}
 
 config = QMIXConfig().task(TASK, ENV_CONFIG).sharing("shared", agent_id_onehot=True)
+# The time limit as terminal, as CDS's GRF envs and the CLI
+# (rsp_rllib.experiments.train.QMIX_TIME_LIMIT_TERMINAL_FAMILIES).
+config.training(time_limit_terminal=True)
 
 # pymarl2's GRF budget: t_max 2.05M env steps (speed: results/testbeds/fast_path.md).
 stop = {"num_env_steps_sampled_lifetime": 2_000_000}

@@ -23,7 +23,7 @@ config = QMIXConfig().task(TASK).rsp(beta=0.1)
 # pymarl2's SMAC update cadence (one update per 8 new episodes), SMAC's reward
 # scale (team reward x10 in the TD targets) and the time limit as terminal, as the
 # CLI runs QMIX on SMAX (rsp_rllib.experiments.train.SMAC_CADENCE_FAMILIES,
-# SMAC_REWARD_SCALE, SMAC_TIME_LIMIT_TERMINAL).
+# SMAC_REWARD_SCALE, QMIX_TIME_LIMIT_TERMINAL_FAMILIES).
 config.training(episodes_per_update=8, reward_scale=10.0, time_limit_terminal=True)
 
 # SMACv2's usual budget is 10M env steps (speed here: results/testbeds/fast_path.md).
