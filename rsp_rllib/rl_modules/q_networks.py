@@ -284,7 +284,7 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
         return self._joint_forward(self._target_net, batch, reuse=True)
 
 
-#: Length groups of a train batch's episodes (see :func:`_bucketed_forward`).
+#: Length groups of a train batch's episodes (see :class:`_JointInputs`).
 LENGTH_BUCKETS = 4
 
 

@@ -587,3 +587,33 @@ def test_td_loss_is_half_the_masked_mean_squared_error(ray_start):
         torch.testing.assert_close(loss, reference)
     finally:
         algo.stop()
+
+
+def test_the_target_pass_reuses_inputs_only_of_the_very_same_batch(ray_start):
+    """forward_train keeps its batch's inputs for forward_target; a target pass on
+    another batch (same shapes, other observations) must not take them."""
+    config = get_algorithm("qmix").build(None).task(MASKED, {"episode_len": 12})
+    algo = build(small(config))
+    try:
+        algo.replay.add(algo.env_runner.sample(num_episodes=20, random_actions=True))
+        learner = algo.learner_group._learner
+        module = learner.module[C.SHARED_MODULE_ID].unwrapped()
+        batch_a = learner._convert_batch_type(build_train_batch(algo.replay.sample(8)))[
+            C.SHARED_MODULE_ID
+        ]
+        batch_b = dict(batch_a)
+        obs = dict(batch_a[Columns.OBS])
+        obs[C.OBS_KEY] = obs[C.OBS_KEY] + 1.0  # Other observations, same shapes.
+        batch_b[Columns.OBS] = obs
+        with torch.no_grad():
+            fresh_b = module.forward_target(batch_b)[C.Q_VALUES]
+            module.forward_train(batch_a)
+            after_a = module.forward_target(batch_b)[C.Q_VALUES]
+            module.forward_train(batch_a)
+            reused_a = module.forward_target(batch_a)[C.Q_VALUES]
+            fresh_a = module.forward_target(batch_a)[C.Q_VALUES]
+        assert torch.equal(after_a, fresh_b)
+        assert torch.equal(reused_a, fresh_a)
+        assert not torch.equal(fresh_a, fresh_b)
+    finally:
+        algo.stop()
