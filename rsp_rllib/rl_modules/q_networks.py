@@ -192,7 +192,7 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
                     "action, -1 at an episode's first step; QMIXEnvRunner adds it)"
                 )
             last = batch[C.LAST_ACTION].reshape(b).long()
-            x = torch.cat([x, self._one_hot(last)], dim=-1)
+            x = torch.cat([x, _action_one_hot(last, self.n_actions)], dim=-1)
         state_in = batch.get(Columns.STATE_IN)
         if state_in is None:
             state_in = {
@@ -200,11 +200,6 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
             }
         q, state_out, _ = self.net(x.unsqueeze(1), idx.unsqueeze(1), state_in)
         return q[:, 0], mask, state_out, time_ranked
-
-    def _one_hot(self, actions: torch.Tensor) -> torch.Tensor:
-        """One-hot of ``actions`` (any shape) over the action space; -1 -> zeros."""
-        hot = torch.nn.functional.one_hot(actions.clamp(min=0), self.n_actions)
-        return hot.to(torch.float32) * (actions >= 0).unsqueeze(-1)
 
     def _select(self, batch: dict[str, Any], epsilon: float) -> dict[str, Any]:
         q, mask, state_out, time_ranked = self._rows_forward(batch)
@@ -288,6 +283,12 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
 LENGTH_BUCKETS = 4
 
 
+def _action_one_hot(actions: torch.Tensor, n_actions: int) -> torch.Tensor:
+    """One-hot of ``actions`` (any shape) over ``n_actions``; -1 -> zeros."""
+    hot = nn.functional.one_hot(actions.clamp(min=0), n_actions)
+    return hot.to(torch.float32) * (actions >= 0).unsqueeze(-1)
+
+
 def _batch_key(batch: dict[str, Any]) -> tuple[Any, ...]:
     """The tensors of a joint train batch that its inputs are built from (kept
     with the inputs, so that no other tensor can take their ids meanwhile)."""
@@ -366,9 +367,7 @@ class _JointInputs:
                 rows = x.new_empty(g, n, t_g, in_dim)
                 rows[..., :obs_dim] = obs
                 last = _episodes(prev.permute(0, 2, 1)[:, :, :t_g], episodes)
-                rows[..., obs_dim:] = nn.functional.one_hot(
-                    last.clamp(min=0), n_actions
-                ).to(rows.dtype) * (last >= 0).unsqueeze(-1)
+                rows[..., obs_dim:] = _action_one_hot(last, n_actions)
             idx = torch.arange(n, device=x.device).repeat(g).unsqueeze(1)
             state0 = {k: v.to(x.device).expand(g * n, -1) for k, v in initial.items()}
             self.groups.append(

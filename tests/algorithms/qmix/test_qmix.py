@@ -175,14 +175,14 @@ def test_forward_inference_is_greedy_over_available_actions(ray_start):
 
 
 # -- learner ------
-def _filled_algo(config: QMIXConfig) -> QMIX:
+def _filled_algo(config: QMIXConfig, episodes: int = 16) -> QMIX:
     algo = build(config)
-    algo.replay.add(algo.env_runner.sample(num_episodes=16, random_actions=True))
+    algo.replay.add(algo.env_runner.sample(num_episodes=episodes, random_actions=True))
     return algo
 
 
-def _tensor_batch(learner, algo):
-    batch = build_train_batch(algo.replay.sample(16))
+def _tensor_batch(learner, algo, episodes: int = 16):
+    batch = build_train_batch(algo.replay.sample(episodes))
     return learner._convert_batch_type(batch)[C.SHARED_MODULE_ID]
 
 
@@ -527,14 +527,11 @@ def test_train_pass_skips_the_padding_but_not_a_valid_step(ray_start, variant):
         .build(None)
         .task(MASKED, {"episode_len": 12, "terminate_prob": 0.15})
     )
-    algo = build(small(config))
+    algo = _filled_algo(small(config), episodes=40)
     try:
-        algo.replay.add(algo.env_runner.sample(num_episodes=40, random_actions=True))
         learner = algo.learner_group._learner
         module = learner.module[C.SHARED_MODULE_ID].unwrapped()
-        batch = learner._convert_batch_type(build_train_batch(algo.replay.sample(40)))[
-            C.SHARED_MODULE_ID
-        ]
+        batch = _tensor_batch(learner, algo, episodes=40)
         mask = batch[Columns.LOSS_MASK]
         lengths = mask.sum(1).long() + 1
         assert lengths.min() < lengths.max()  # Mixed lengths, so padding exists.
@@ -593,14 +590,11 @@ def test_the_target_pass_reuses_inputs_only_of_the_very_same_batch(ray_start):
     """forward_train keeps its batch's inputs for forward_target; a target pass on
     another batch (same shapes, other observations) must not take them."""
     config = get_algorithm("qmix").build(None).task(MASKED, {"episode_len": 12})
-    algo = build(small(config))
+    algo = _filled_algo(small(config), episodes=20)
     try:
-        algo.replay.add(algo.env_runner.sample(num_episodes=20, random_actions=True))
         learner = algo.learner_group._learner
         module = learner.module[C.SHARED_MODULE_ID].unwrapped()
-        batch_a = learner._convert_batch_type(build_train_batch(algo.replay.sample(8)))[
-            C.SHARED_MODULE_ID
-        ]
+        batch_a = _tensor_batch(learner, algo, episodes=8)
         batch_b = dict(batch_a)
         obs = dict(batch_a[Columns.OBS])
         obs[C.OBS_KEY] = obs[C.OBS_KEY] + 1.0  # Other observations, same shapes.
