@@ -112,3 +112,48 @@ def test_qmix_on_smax_makes_pymarl2s_smac_update_cadence_and_reward_scale():
     assert not hasattr(
         build_config(algo="mappo", env="smax/3m", seed=0), "episodes_per_update"
     )
+
+
+def test_mappo_on_mpe_updates_once_per_500_env_steps():
+    """MAPPO variants on MPE: 4 epochs over each 500-step batch from 20 envs (8
+    gradient steps per 1000 env steps); the library's cadence elsewhere (rMAPPO's
+    SMAX settings untouched); QMIX untouched; --set and --num-envs-per-env-runner
+    win. Needs no simulator: nothing is built."""
+    from rsp_rllib.algorithms.mappo import MAPPOConfig
+    from rsp_rllib.experiments.train import MPE_MAPPO_CADENCE, MPE_MAPPO_ENVS
+
+    def cadence(c):
+        return (
+            c.train_batch_size_per_learner,
+            c.minibatch_size,
+            c.num_epochs,
+            c.num_envs_per_env_runner,
+        )
+
+    assert MPE_MAPPO_CADENCE == {
+        "train_batch_size_per_learner": 500,
+        "minibatch_size": 500,
+        "num_epochs": 4,
+    }
+    assert MPE_MAPPO_ENVS * 25 == 500  # one 25-step episode per env and update
+    library = MAPPOConfig()
+    for algo in ("mappo", "mappo-rsp", "mappo-rsp-nogate", "mappo-noshare"):
+        mpe = build_config(algo=algo, env="mpe/simple_spread", seed=0)
+        assert cadence(mpe) == (500, 500, 4, 20), algo
+        elsewhere = build_config(algo=algo, env=TASK, seed=0)
+        assert cadence(elsewhere) == cadence(library), algo
+        smax = build_config(algo=algo, env="smax/3m", seed=0)
+        assert cadence(smax) == cadence(MAPPOConfig().recurrent()), algo
+    qmix = build_config(algo="qmix", env="mpe/simple_spread", seed=0)
+    assert qmix.num_envs_per_env_runner != MPE_MAPPO_ENVS
+    kept = build_config(
+        algo="mappo",
+        env="mpe/simple_spread",
+        seed=0,
+        options=TrialOptions(
+            overrides={"num_epochs": 5, "train_batch_size_per_learner": 2000},
+            num_envs_per_env_runner=16,
+        ),
+    )
+    assert (kept.num_epochs, kept.train_batch_size_per_learner) == (5, 2000)
+    assert kept.num_envs_per_env_runner == 16
