@@ -26,24 +26,15 @@ def test_tuned_example_config_validates(path):
         assert (ROOT / name).is_file(), name
     assert mod.stop["num_env_steps_sampled_lifetime"] > 0
     mod.config.validate()
-    # The settings the CLI applies per family (rMAPPO on SMAX / GRF, MAPPO's update
-    # cadence on MPE; pymarl2's SMAC update cadence, the reward scale and the
-    # terminal time limit for QMIX on SMAX) are the examples' too.
+    # The settings the CLI applies per family (rMAPPO on SMAX / GRF; pymarl2's
+    # SMAC update cadence, the reward scale and the terminal time limit for QMIX
+    # on SMAX) are the examples' too.
     from rsp_rllib.algorithms.registry import get_algorithm
     from rsp_rllib.experiments.train import family_defaults
 
     cli = get_algorithm(_registry_name(mod.config)).build(None)
     family_defaults(cli, mod.config.task_name)
-    for field in (
-        "trunk",
-        "critic_trunk",
-        "value_loss",
-        "death_masking",
-        "train_batch_size_per_learner",
-        "minibatch_size",
-        "num_epochs",
-        "num_envs_per_env_runner",
-    ):
+    for field in ("trunk", "critic_trunk", "value_loss", "death_masking"):
         if hasattr(cli, field):
             assert getattr(mod.config, field) == getattr(cli, field), (path, field)
     for field in ("episodes_per_update", "reward_scale", "time_limit_terminal"):

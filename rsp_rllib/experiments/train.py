@@ -140,20 +140,6 @@ SMAC_REWARD_SCALE = 10.0
 #: 150-step limit without pymarl's ``episode_limit`` flag, so pymarl's runner
 #: records a terminal step); MAPPO ends its advantages there too (docs/method.md).
 QMIX_TIME_LIMIT_TERMINAL_FAMILIES = ("smax", "grf")
-#: [decision] Task families whose MAPPO runs update once per 500 env steps with
-#: 4 epochs over the whole batch (``MPE_MAPPO_CADENCE``; ``MPE_MAPPO_ENVS`` envs x
-#: one 25-step episode per sample call): 8 gradient steps per 1000 env steps, the
-#: library default 2.5 (one update of 5 epochs x 2 minibatches per 2000). On MPE's
-#: short episodes the default learned less per env step than EPyMARL's MAPPO (4
-#: epochs over each 250 env steps), the whole gap being the cadence (evidence:
-#: results/bench/epymarl_tuning/README.md, results/bench/epymarl/).
-MPE_MAPPO_FAMILIES = ("mpe",)
-MPE_MAPPO_CADENCE = {
-    "train_batch_size_per_learner": 500,
-    "minibatch_size": 500,
-    "num_epochs": 4,
-}
-MPE_MAPPO_ENVS = 20
 
 
 def family_defaults(config: Any, env: str, trunk: str | None = None) -> None:
@@ -161,16 +147,11 @@ def family_defaults(config: Any, env: str, trunk: str | None = None) -> None:
     rMAPPO for MAPPO variants whose ``trunk`` is "gru" (None: by
     :func:`default_mappo_trunk`), pymarl2's SMAC update cadence and SMAC's reward
     scale for QMIX variants on ``SMAC_CADENCE_FAMILIES``, a terminal time limit
-    for them on ``QMIX_TIME_LIMIT_TERMINAL_FAMILIES``, MPE's update cadence for
-    MAPPO variants on ``MPE_MAPPO_FAMILIES``. The tuned examples of those families
-    set the same by hand."""
-    mappo = hasattr(config, "recurrent")
-    if mappo and (trunk or default_mappo_trunk(env)) == "gru":
+    for them on ``QMIX_TIME_LIMIT_TERMINAL_FAMILIES``. The tuned examples of those
+    families set the same by hand."""
+    if hasattr(config, "recurrent") and (trunk or default_mappo_trunk(env)) == "gru":
         config.recurrent()
     family = env.split("/", 1)[0]
-    if mappo and family in MPE_MAPPO_FAMILIES:
-        config.training(**MPE_MAPPO_CADENCE)
-        config.env_runners(num_envs_per_env_runner=MPE_MAPPO_ENVS)
     qmix = hasattr(config, "episodes_per_update")
     if qmix and family in SMAC_CADENCE_FAMILIES:
         config.training(
