@@ -65,8 +65,8 @@ def test_cli_qmix_trains_with_one_runner_by_default(tmp_path):
 def test_qmix_on_smax_makes_pymarl2s_smac_update_cadence_and_reward_scale():
     """One update per 8 new episodes on SMAX (pymarl2's SMAC setting), the team
     reward x10 in the TD targets (SMAC's reward scale) and the time limit as
-    terminal (JaxMARL's; on GRF too, as CDS's envs), the library's 4, x1 and
-    bootstrapping elsewhere; --set wins over all three. Needs no simulator:
+    terminal (JaxMARL's; on GRF too, as CDS's envs, and on MPE), the library's 4,
+    x1 and bootstrapping elsewhere; --set wins over all three. Needs no simulator:
     nothing is built."""
     from rsp_rllib.experiments.train import (
         QMIX_TIME_LIMIT_TERMINAL_FAMILIES,
@@ -75,7 +75,7 @@ def test_qmix_on_smax_makes_pymarl2s_smac_update_cadence_and_reward_scale():
     )
 
     assert SMAC_EPISODES_PER_UPDATE == 8 and SMAC_REWARD_SCALE == 10.0
-    assert QMIX_TIME_LIMIT_TERMINAL_FAMILIES == ("smax", "grf")
+    assert QMIX_TIME_LIMIT_TERMINAL_FAMILIES == ("smax", "grf", "mpe")
     for algo in ("qmix", "qmix-rsp", "vdn", "qmix-rsp-nopref"):
         smax = build_config(algo=algo, env="smax/3m", seed=0)
         assert smax.episodes_per_update == SMAC_EPISODES_PER_UPDATE, algo
@@ -85,6 +85,11 @@ def test_qmix_on_smax_makes_pymarl2s_smac_update_cadence_and_reward_scale():
         grf = build_config(algo=algo, env="grf/academy_3_vs_1_with_keeper", seed=0)
         assert (grf.episodes_per_update, grf.reward_scale) == (4, 1.0), algo
         assert grf.time_limit_terminal is True, algo
+        # MPE: the time limit terminal (its observations carry no time), the
+        # library's cadence.
+        mpe = build_config(algo=algo, env="mpe/simple_spread", seed=0)
+        assert (mpe.episodes_per_update, mpe.reward_scale) == (4, 1.0), algo
+        assert mpe.time_limit_terminal is True, algo
         elsewhere = build_config(algo=algo, env=TASK, seed=0)
         assert (
             elsewhere.episodes_per_update,
@@ -112,3 +117,23 @@ def test_qmix_on_smax_makes_pymarl2s_smac_update_cadence_and_reward_scale():
     assert not hasattr(
         build_config(algo="mappo", env="smax/3m", seed=0), "episodes_per_update"
     )
+
+
+def test_the_evaluation_interval_follows_an_overridden_train_batch():
+    """--set train_batch_size_per_learner=500 makes 500-step iterations: a greedy
+    evaluation every 25k env steps is every 50 of them, not every 12 (the interval
+    was rounded to the default's 2000-step iteration, so evaluations came every
+    6k env steps); an overridden evaluation_interval still wins."""
+    kw = {"algo": "mappo", "env": TASK, "seed": 0, "eval_every_steps": 25_000}
+    assert build_config(**kw).evaluation_interval == 12  # 2000-step iterations
+    small = build_config(
+        **kw, options=TrialOptions(overrides={"train_batch_size_per_learner": 500})
+    )
+    assert small.evaluation_interval == 50
+    kept = build_config(
+        **kw,
+        options=TrialOptions(
+            overrides={"train_batch_size_per_learner": 500, "evaluation_interval": 3}
+        ),
+    )
+    assert kept.evaluation_interval == 3

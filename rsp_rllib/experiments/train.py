@@ -139,7 +139,12 @@ SMAC_REWARD_SCALE = 10.0
 #: pymarl GRF envs do, where the paper's GRF QMIX baselines come from (done at the
 #: 150-step limit without pymarl's ``episode_limit`` flag, so pymarl's runner
 #: records a terminal step); MAPPO ends its advantages there too (docs/method.md).
-QMIX_TIME_LIMIT_TERMINAL_FAMILIES = ("smax", "grf")
+#: MPE: its observations carry no time, so bootstrapping through the 25-step limit
+#: drove Q towards the infinite-horizon value and QMIX's greedy return fell after
+#: ~125k env steps (3 seeds each: with a 50k-step epsilon anneal it collapsed by
+#: 200k, with the 100k default it fell by 150k; with the limit terminal neither;
+#: evidence: results/bench/epymarl/, results/qmix/time_limit_terminal_mpe.md).
+QMIX_TIME_LIMIT_TERMINAL_FAMILIES = ("smax", "grf", "mpe")
 
 
 def family_defaults(config: Any, env: str, trunk: str | None = None) -> None:
@@ -217,6 +222,10 @@ def build_config(
         config.env_runners(num_envs_per_env_runner=o.num_envs_per_env_runner)
     if o.gpus_per_learner:
         config.learners(num_gpus_per_learner=o.gpus_per_learner)
+    if o.overrides:
+        # First so that the evaluation interval is rounded to the iteration these
+        # overrides make (a --set train batch), then again to have the last word.
+        apply_overrides(config, o.overrides)
     if eval_every_steps is not None:
         configure_evaluation(config, eval_every_steps)
     if budget is not None:
