@@ -8,6 +8,7 @@ import os
 from typing import Any
 
 from rsp_rllib.envs.football_pool import FootballPoolEnv
+from rsp_rllib.envs.mpe_jax import SIMPLE_SPREAD_JAX_TASK, SpreadJaxVectorEnv
 from rsp_rllib.envs.registry import resolve_env
 from rsp_rllib.envs.sequential import SequentialArrayEnv
 from rsp_rllib.envs.smax import SMAXVectorEnv
@@ -32,7 +33,9 @@ def make_array_env(
     """The fastest :class:`ArrayVectorEnv` for a task.
 
     ``smax/*`` tasks: :class:`~rsp_rllib.envs.smax.SMAXVectorEnv` (one JAX call per
-    step); ``grf/*`` tasks: :class:`~rsp_rllib.envs.football_pool.FootballPoolEnv`
+    step); ``mpe/simple_spread_jax``:
+    :class:`~rsp_rllib.envs.mpe_jax.SpreadJaxVectorEnv` (the same); ``grf/*`` tasks:
+    :class:`~rsp_rllib.envs.football_pool.FootballPoolEnv`
     (``workers`` processes; 0 = the envs in this process); every other task:
     :class:`~rsp_rllib.envs.sequential.SequentialArrayEnv`.
 
@@ -46,6 +49,8 @@ def make_array_env(
     task, _ = resolve_env(wrapper_config["env"])
     if task.startswith("smax/"):
         return SMAXVectorEnv.from_wrapper_config(wrapper_config, num_envs)
+    if task == SIMPLE_SPREAD_JAX_TASK:
+        return SpreadJaxVectorEnv.from_wrapper_config(wrapper_config, num_envs)
     if task.startswith("grf/"):
         if workers is None:
             workers = default_workers(num_envs, num_env_runners)

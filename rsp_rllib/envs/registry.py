@@ -20,7 +20,7 @@ from typing import Any
 
 from pettingzoo import ParallelEnv
 
-from rsp_rllib.envs import football, mpe, smax
+from rsp_rllib.envs import football, mpe, mpe_jax, smax
 from rsp_rllib.envs.builtin import DistinctRolesEnv, SameActionEnv
 
 __all__ = [
@@ -383,6 +383,24 @@ register_task(
         ideal_return=None,
         ideal_rsa=None,
         extra="",
+    )
+)
+
+register_task(
+    TaskSpec(
+        name="mpe/simple_spread_jax",
+        description=(
+            "mpe/simple_spread stepped by jaxmarl (smax extra): the same physics, "
+            "observations and rewards, one vectorized JAX call per step."
+        ),
+        factory=mpe_jax.simple_spread_jax,
+        n_agents=3,
+        has_state=True,
+        has_action_mask=False,
+        has_win=False,
+        ideal_return=None,
+        ideal_rsa=None,
+        extra=smax.SMAX_EXTRA,
     )
 )
 

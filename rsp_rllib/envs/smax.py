@@ -68,7 +68,8 @@ from rsp_rllib.constants import (
     PZ_OBSERVATION_KEY,
 )
 from rsp_rllib.envs.env_config import merged_env_config
-from rsp_rllib.envs.vector import ArrayObs, ArrayStep, ArrayVectorEnv
+from rsp_rllib.envs.jax_vector import JaxVectorEnv, strong, vector_functions
+from rsp_rllib.envs.vector import ArrayObs, check_num_envs
 
 __all__ = [
     "SMAX_DEFAULTS",
@@ -280,11 +281,6 @@ class _Simulator:
             else None
         )
 
-        def strong(tree: Any) -> Any:
-            # Drops weak types so that the step's input and output states have the
-            # same types (otherwise the second step call compiles again).
-            return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), tree)
-
         def outputs(obs: dict, state: Any, reward: Any) -> tuple:
             inner = state.state
             alive = inner.unit_alive
@@ -340,45 +336,16 @@ class _Simulator:
         self._vector: tuple | None = None
 
     def vector_functions(self) -> tuple:
-        """Jitted, vmapped ``(reset, step)`` over N envs (built once).
-
-        ``reset(keys [N]) -> (keys, states, outputs [N, D])``; ``step(keys, states,
-        actions int32 [N, n], active bool [N]) -> (keys, states, outputs [N, 2D])``:
-        each active env steps exactly as :attr:`step` does; an env whose episode
-        ended in this step is then reset exactly as :attr:`reset` does with its next
-        key (the key stream of :class:`SMAXParallelEnv`'s ``reset()`` without a
-        seed), and its outputs' second half is the reset's. Inactive envs keep key
-        and state.
-        """
-        if self._vector is not None:
-            return self._vector
-        import jax
-        import jax.numpy as jnp
-
-        reset, step = self._raw_reset, self._raw_step
-        done_at = (
-            self.n_agents * self.obs_dim
-            + self.state_dim
-            + (self.n_agents * self.n_actions)
-        )
-
-        def select(flag: Any, a: Any, b: Any) -> Any:
-            return jax.tree.map(lambda x, y: jnp.where(flag, x, y), a, b)
-
-        def auto_step(key: Any, state: Any, actions: Any, active: Any) -> tuple:
-            key1, state1, out = step(key, state, actions)
-            done = (out[done_at + 1] + out[done_at + 2]) > 0
-            key2, state2, out_reset = reset(key1)
-            key_n = select(done, key2, key1)
-            state_n = select(done, state2, state1)
-            key_n = select(active, key_n, key)
-            state_n = select(active, state_n, state)
-            return key_n, state_n, jnp.concatenate([out, out_reset])
-
-        self._vector = (
-            jax.jit(jax.vmap(reset)),
-            jax.jit(jax.vmap(auto_step)),
-        )
+        """:func:`~rsp_rllib.envs.jax_vector.vector_functions` of :attr:`reset` and
+        :attr:`step` (built once)."""
+        if self._vector is None:
+            term_at = (
+                self.n_agents * self.obs_dim
+                + self.state_dim
+                + (self.n_agents * self.n_actions)
+                + 1
+            )
+            self._vector = vector_functions(self._raw_reset, self._raw_step, term_at)
         return self._vector
 
     def split_numpy(self, flat: np.ndarray) -> tuple:
@@ -386,7 +353,7 @@ class _Simulator:
         avail [M, n, K], reward [M], terminated [M], truncated [M], won [M],
         alive [M, n])``."""
         obs, state, avail, scalars, alive = (
-            np.ascontiguousarray(part)
+            np.array(part)  # A copy: a JAX output seen from numpy is read-only.
             for part in np.split(flat, self._ends[:-1], axis=1)
         )
         m, n = flat.shape[0], self.n_agents
@@ -684,7 +651,7 @@ class SMAXParallelEnv(ParallelEnv):
         self._state = None
 
 
-class SMAXVectorEnv(ArrayVectorEnv):
+class SMAXVectorEnv(JaxVectorEnv):
     """``N`` SMAX battles stepped by one jitted, vmapped JAX call per step.
 
     The same battles as ``N`` :class:`SMAXParallelEnv` (env ``i`` seeded with
@@ -720,10 +687,7 @@ class SMAXVectorEnv(ArrayVectorEnv):
     ) -> None:
         super().__init__()
         _check_scenario(scenario)
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
-            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        check_num_envs(num_envs)
         merged = merged_env_config(f"smax/{scenario}", settings, SMAX_DEFAULTS)
         self.strict_actions = _check_bool(
             "strict_actions", merged.pop("strict_actions")
@@ -731,22 +695,13 @@ class SMAXVectorEnv(ArrayVectorEnv):
         config = _check_config(**merged)
         self.scenario = scenario
         self.task_name = f"smax/{scenario}"
-        self.num_envs = int(num_envs)
-        self._sim = _simulator(scenario, *config)
-        sim = self._sim
+        sim = _simulator(scenario, *config)
         self.agent_ids = list(sim.agents)
         self.obs_dim, self.n_actions = sim.obs_dim, sim.n_actions
         self.with_state = bool(with_state)
         self.state_dim = sim.state_dim if self.with_state else None
+        self._init_jax(sim, num_envs, *sim.vector_functions())
         self._build_spaces()
-        self._reset_fn, self._step_fn = sim.vector_functions()
-        self._keys: Any = None
-        self._states: Any = None
-        #: What the agents observe now (their masks check strict actions).
-        self._cur: ArrayObs | None = None
-        #: Envs whose battle ended in their last step (reset inside it, not
-        #: stepped since).
-        self._fresh = np.zeros(self.num_envs, bool)
 
     @classmethod
     def from_wrapper_config(
@@ -767,93 +722,11 @@ class SMAXVectorEnv(ArrayVectorEnv):
             **dict(wrapper_config.get("env_config") or {}),
         )
 
-    def _arrays(self, flat: np.ndarray) -> tuple[ArrayObs, tuple]:
+    def _arrays(self, flat: np.ndarray) -> tuple:
         obs, state, avail, reward, term, trunc, won, alive = self._sim.split_numpy(flat)
         o = ArrayObs(obs, avail, state if self.with_state else None, alive)
-        return o, (reward, term, trunc, won)
-
-    def reset_arrays(self, seed: int | None = None) -> ArrayObs:
-        import jax.numpy as jnp
-
-        sim = self._sim
-        if seed is not None:
-            keys = jnp.stack([sim.key(int(seed) + i) for i in range(self.num_envs)])
-        elif self._keys is None:
-            entropy = np.random.SeedSequence().generate_state(self.num_envs)
-            keys = jnp.stack([sim.key(int(e) & 0x7FFFFFFF) for e in entropy])
-        else:
-            keys = self._keys
-        fresh = self._fresh if seed is None and self._states is not None else None
-        new_keys, new_states, out = self._reset_fn(keys)
-        o, _ = self._arrays(np.asarray(out))
-        if fresh is not None and fresh.any():
-            # An env whose battle ended in its last step was reset then already
-            # (with the next key of its stream, as SMAXParallelEnv.reset() would
-            # do now): keep that battle instead of drawing another one.
-            import jax
-            import jax.numpy as jnp
-
-            keep = jnp.asarray(fresh)
-
-            def pick(old: Any, new: Any) -> Any:
-                mask = keep.reshape((-1,) + (1,) * (new.ndim - 1))
-                return jnp.where(mask, old, new)
-
-            new_keys = pick(self._keys, new_keys)
-            new_states = jax.tree.map(pick, self._states, new_states)
-            idx = np.flatnonzero(fresh)
-            o.put(idx, self._cur.take(idx))
-        self._keys, self._states = new_keys, new_states
-        self._fresh = np.zeros(self.num_envs, bool)
-        self._cur = o.take(slice(None))
-        return o
-
-    def step_arrays(
-        self, actions: np.ndarray, active: np.ndarray | None = None
-    ) -> ArrayStep:
-        if self._states is None:
-            raise RuntimeError("call reset_arrays() (or reset()) before stepping")
-        acts = np.asarray(actions)
-        N, n = self.num_envs, len(self.agent_ids)
-        if acts.shape != (N, n):
-            raise ValueError(
-                f"actions must have shape [num_envs, n_agents] = {[N, n]}, got "
-                f"{list(acts.shape)}"
-            )
-        act_rows = np.ones(N, bool) if active is None else np.asarray(active, bool)
-        bad = ((acts < 0) | (acts >= self.n_actions)) & act_rows[:, None]
-        if self.strict_actions and not bad.any():
-            taken = np.take_along_axis(
-                self._cur.avail, np.clip(acts, 0, self.n_actions - 1)[..., None], -1
-            )[..., 0]
-            bad = (taken == 0) & act_rows[:, None]
-        if bad.any():
-            i, j = (int(v) for v in np.argwhere(bad)[0])
-            raise ValueError(
-                f"Action {int(acts[i, j])} of agent {self.agent_ids[j]!r} in env {i} "
-                f"is not available in {self.scenario!r}: expected one of "
-                f"{np.flatnonzero(self._cur.avail[i, j]).tolist()} (integers in "
-                f"[0, {self.n_actions}) whose action_mask entry is 1)."
-            )
-        self._keys, self._states, out = self._step_fn(
-            self._keys, self._states, acts.astype(np.int32), act_rows
-        )
-        flat = np.asarray(out)
-        d = self._sim.out_dim
-        o, (reward, term, trunc, won) = self._arrays(flat[:, :d])
-        term &= act_rows
-        trunc &= act_rows
-        done = term | trunc
-        reward = np.where(act_rows, reward, 0.0).astype(np.float32)
-        if not act_rows.all():
-            still = np.flatnonzero(~act_rows)
-            o.put(still, self._cur.take(still))
-        self._fresh = np.where(act_rows, done, self._fresh)
-        reset = self._arrays(flat[done, d:])[0] if done.any() else None
-        team = np.repeat(reward[:, None], n, axis=1)
-        step = ArrayStep(o, team, term, trunc, won & act_rows, reset)
-        self._cur = step.next_obs().take(slice(None))
-        return step
+        team = np.repeat(reward[:, None].astype(np.float32), len(self.agent_ids), 1)
+        return o, team, term, trunc, won
 
 
 def smax_factory(scenario: str) -> Callable[[dict[str, Any]], ParallelEnv]:
@@ -925,9 +798,6 @@ def simulator_steps_per_second(
         won_battle_bonus=d["won_battle_bonus"],
     )
     agents = list(env.agents)
-
-    def strong(tree: Any) -> Any:
-        return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), tree)
 
     def one(key: Any, state: Any) -> tuple:
         key, k_act, k_step, k_reset = jax.random.split(key, 4)

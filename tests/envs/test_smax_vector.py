@@ -232,3 +232,16 @@ def test_qmix_samples_the_same_episodes_on_both_paths(how):
     finally:
         fast.stop()
         slow.stop()
+
+
+def test_one_env_keeps_the_battle_its_auto_reset_began():
+    """With one env the outputs' views are contiguous: reset_arrays() after an
+    episode end writes into copies, not into read-only JAX memory."""
+    vec = SMAXVectorEnv(SCENARIO, 1, max_steps=2)
+    vec.reset_arrays(0)
+    stop = np.full((1, 5), 4)
+    vec.step_arrays(stop)
+    res = vec.step_arrays(stop)
+    assert res.truncated[0]
+    again = vec.reset_arrays()
+    np.testing.assert_array_equal(again.obs, res.reset.obs)
