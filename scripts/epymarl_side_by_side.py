@@ -27,8 +27,9 @@ multiple of ``--eval-every`` by linear interpolation of each run's evaluations.
 Each run writes ``OUT/run_records/<side>-<algo>[-TAG]-s<seed>.json`` (atomically) and is
 skipped when that file exists, so the bench resumes after an interruption.
 ``--tag NAME --set KEY=VALUE ...`` runs this project with config overrides under
-its own name (EPyMARL's runs are shared). Writes ``OUT/side_by_side.md`` /
-``.csv`` (mean +- std over seeds) and ``OUT/curves.png``.
+its own name (EPyMARL's runs are shared); ``--tag NAME --task
+mpe/simple_spread_jax`` runs it on the same task stepped by JaxMARL. Writes
+``OUT/side_by_side.md`` / ``.csv`` (mean +- std over seeds) and ``OUT/curves.png``.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from rsp_rllib.experiments.files import atomic_write_bytes
 from rsp_rllib.experiments.report.stats import format_pm
 
 TASK = "mpe/simple_spread"
+JAX_TASK = "mpe/simple_spread_jax"
 EPYMARL_KEY = "pz-mpe-simple-spread-v3"
 N_AGENTS = 3
 EPISODE_STEPS = 25
@@ -97,7 +99,7 @@ def _epymarl_record(stats: Path) -> dict:
 def _run_ours(args, algo: str, seed: int, steps: int, out: Path) -> list[str]:
     exe = Path(sys.executable).with_name("rsp-rllib")
     cmd = [
-        str(exe), "train", "--algo", algo, "--env", TASK, "--steps", str(steps),
+        str(exe), "train", "--algo", algo, "--env", args.task, "--steps", str(steps),
         "--seed", str(seed), "--eval-every", str(args.eval_every), "--out", str(out),
         "--quiet",
     ]  # fmt: skip
@@ -138,6 +140,7 @@ def _one(args, side: str, algo: str, seed: int, steps: int, path: Path) -> None:
     record.update(
         side=side, algo=algo, seed=seed, budget=steps, tag=args.tag if side == "ours"
         else None, overrides=args.set if side == "ours" else [], command=cmd,
+        task=args.task if side == "ours" else TASK,
         wall_s=time.time() - started,
         date=datetime.date.today().isoformat(),
     )  # fmt: skip
@@ -306,6 +309,13 @@ def main(argv: list[str]) -> int:
     p.add_argument("--tag", help="name of this project's runs with --set")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     p.add_argument(
+        "--task",
+        default=TASK,
+        choices=[TASK, JAX_TASK],
+        help="this project's task: mpe2's simple_spread or the same task stepped "
+        "by JaxMARL (the smax extra)",
+    )
+    p.add_argument(
         "--sides",
         nargs="+",
         default=["epymarl", "ours"],
@@ -320,8 +330,11 @@ def main(argv: list[str]) -> int:
         args.steps = _steps(args.steps)
     except argparse.ArgumentTypeError as err:
         p.error(str(err))
-    if args.set and not args.tag:
-        p.error("--set needs --tag NAME (its runs are kept apart from the defaults')")
+    if (args.set or args.task != TASK) and not args.tag:
+        p.error(
+            "--set and --task need --tag NAME (their runs are kept apart from the "
+            "defaults')"
+        )
     out = Path(args.out)
     if not args.table_only:
         if not args.epymarl or not args.epymarl_python:

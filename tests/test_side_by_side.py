@@ -80,3 +80,9 @@ def test_sides_runs_only_the_named_side_and_skips_finished_runs(
         "ours-mappo-s4.json",
         "epymarl-mappo-s4.json",
     ]
+
+
+def test_the_jax_task_needs_a_tag(sbs, capsys):
+    with pytest.raises(SystemExit):
+        sbs.main(["--task", "mpe/simple_spread_jax", "--table-only"])
+    assert "--set and --task need --tag NAME" in capsys.readouterr().err
