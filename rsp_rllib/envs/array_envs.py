@@ -14,7 +14,7 @@ from rsp_rllib.envs.sequential import SequentialArrayEnv
 from rsp_rllib.envs.smax import SMAXVectorEnv
 from rsp_rllib.envs.vector import ArrayVectorEnv, check_num_envs
 
-__all__ = ["default_workers", "make_array_env"]
+__all__ = ["default_workers", "has_own_array_env", "make_array_env"]
 
 
 def default_workers(num_envs: int, num_env_runners: int = 0) -> int:
@@ -22,6 +22,12 @@ def default_workers(num_envs: int, num_env_runners: int = 0) -> int:
     this machine's CPUs shared among the env runners, at most one per env."""
     cpus = os.cpu_count() or 1
     return max(1, min(num_envs, cpus // max(1, num_env_runners)))
+
+
+def has_own_array_env(task: str) -> bool:
+    """Whether a task has an array env of its own (not N single envs stepped one
+    after the other): the smax tasks, the grf tasks and ``mpe/simple_spread_jax``."""
+    return task.startswith(("smax/", "grf/")) or task == SIMPLE_SPREAD_JAX_TASK
 
 
 def make_array_env(

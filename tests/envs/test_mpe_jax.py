@@ -166,3 +166,42 @@ def test_runners_step_the_vector_env_with_the_wrappers_observations():
         for key in (C.OBS_KEY, C.STATE_KEY, C.ACTION_MASK_KEY):
             np.testing.assert_array_equal(obs_v[0][aid][key], obs_s[aid][key])
     assert vec.single_observation_spaces == dict(single.observation_spaces)
+
+
+def _qmix_runner(array_env: bool):
+    from rsp_rllib.algorithms.qmix import QMIXConfig
+    from rsp_rllib.algorithms.qmix.env_runner import QMIXEnvRunner
+
+    config = (
+        QMIXConfig()
+        .task(TASK, {"max_cycles": 10})
+        .env_runners(num_envs_per_env_runner=3)
+        .debugging(seed=4)
+    )
+    config.array_env = array_env
+    return QMIXEnvRunner(config=config)
+
+
+def test_qmix_steps_the_vector_env_and_samples_the_single_envs_episodes():
+    import torch
+
+    fast, slow = _qmix_runner(True), _qmix_runner(False)
+    slow.module.set_state(fast.module.get_state())
+    assert isinstance(fast.env, SpreadJaxVectorEnv)
+    assert not isinstance(slow.env, SpreadJaxVectorEnv)
+    try:
+        for call in range(2):
+            torch.manual_seed(call)
+            a = fast.sample(num_episodes=4, explore=True)
+            torch.manual_seed(call)
+            b = slow.sample(num_episodes=4, explore=True)
+            assert len(a) == len(b) == 4
+            for x, y in zip(a, b, strict=True):
+                for field in ("obs", "state", "actions", "rewards"):
+                    np.testing.assert_array_equal(
+                        getattr(x, field), getattr(y, field), err_msg=field
+                    )
+                assert (x.terminated, x.truncated) == (y.terminated, y.truncated)
+    finally:
+        fast.stop()
+        slow.stop()

@@ -52,6 +52,7 @@ from rsp_rllib.env_runners.array_runner import (
     step_or_restart,
     to_device,
 )
+from rsp_rllib.envs.array_envs import has_own_array_env
 from rsp_rllib.envs.vector import ArrayObs, ArrayVectorEnv, alive_won_infos
 from rsp_rllib.metrics import alive_from_infos
 from rsp_rllib.nn.action_selection import random_available
@@ -139,7 +140,7 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
 
     @override(MultiAgentEnvRunner)
     def make_env(self) -> None:
-        """SMAX tasks: one :class:`~rsp_rllib.envs.smax.SMAXVectorEnv` (all envs in
+        """SMAX tasks and ``mpe/simple_spread_jax``: one JAX vector env (all envs in
         one JAX call per step); GRF tasks: the envs in worker processes
         (:class:`~rsp_rllib.envs.football_pool.FootballPoolEnv`); other tasks:
         RLlib's vector env."""
@@ -555,10 +556,10 @@ class QMIXEnvRunner(MultiAgentEnvRunner):
 
 
 def _array_task(config: Any) -> bool:
-    """Whether QMIX samples the config's task as one array env (SMAX, GRF)."""
+    """Whether QMIX samples the config's task as one array env (SMAX, GRF,
+    ``mpe/simple_spread_jax``)."""
     from rsp_rllib.envs.wrappers import RSPMultiAgentEnv
 
     if config.env is not RSPMultiAgentEnv or not getattr(config, "array_env", True):
         return False
-    task = str((config.env_config or {}).get("env", ""))
-    return task.startswith(("smax/", "grf/"))
+    return has_own_array_env(str((config.env_config or {}).get("env", "")))
