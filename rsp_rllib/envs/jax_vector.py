@@ -13,14 +13,14 @@ them over N envs with the reset of finished envs inside the same call, and
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from rsp_rllib.envs.vector import ArrayObs, ArrayStep, ArrayVectorEnv, check_num_envs
 
-__all__ = ["JaxVectorEnv", "strong", "vector_functions"]
+__all__ = ["JaxVectorEnv", "joint_actions", "strong", "vector_functions"]
 
 
 def strong(tree: Any) -> Any:
@@ -30,6 +30,29 @@ def strong(tree: Any) -> Any:
     import jax.numpy as jnp
 
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), tree)
+
+
+def joint_actions(
+    in_episode: bool, agents: Sequence[Any], actions: dict[Any, Any]
+) -> np.ndarray:
+    """A single JAX env's ``step()`` actions as int64 ``[n]`` in ``agents``' order.
+
+    Raises:
+        RuntimeError: If no episode is under way (``in_episode`` False).
+        ValueError: If an agent's action is missing or an unknown agent has one.
+    """
+    if not in_episode:
+        raise RuntimeError(
+            "The episode is over (or was never started): call reset() before step()."
+        )
+    if set(actions) != set(agents):
+        missing = sorted(set(agents) - set(actions))
+        extra = sorted(set(actions) - set(agents), key=str)
+        raise ValueError(
+            f"step() needs exactly one action per agent {list(agents)}; missing: "
+            f"{missing}, unexpected: {extra}."
+        )
+    return np.fromiter((actions[a] for a in agents), np.int64, len(agents))
 
 
 def vector_functions(reset: Callable, step: Callable, term_at: int) -> tuple:

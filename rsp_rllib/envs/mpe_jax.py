@@ -27,7 +27,12 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from rsp_rllib.envs.env_config import merged_env_config
-from rsp_rllib.envs.jax_vector import JaxVectorEnv, strong, vector_functions
+from rsp_rllib.envs.jax_vector import (
+    JaxVectorEnv,
+    joint_actions,
+    strong,
+    vector_functions,
+)
 from rsp_rllib.envs.mpe import SIMPLE_SPREAD_DEFAULTS
 from rsp_rllib.envs.smax import import_jaxmarl
 from rsp_rllib.envs.vector import ArrayObs, check_num_envs
@@ -278,20 +283,8 @@ class SpreadJaxParallelEnv(ParallelEnv):
             RuntimeError: If the episode is over (or never started).
             ValueError: If an agent's action is missing, extra or out of range.
         """
-        if not self.agents:
-            raise RuntimeError(
-                "The episode is over (or was never started): call reset() before "
-                "step()."
-            )
         agents = self.possible_agents
-        if set(actions) != set(agents):
-            missing = sorted(set(agents) - set(actions))
-            extra = sorted(set(actions) - set(agents), key=str)
-            raise ValueError(
-                f"step() needs exactly one action per agent {agents}; missing: "
-                f"{missing}, unexpected: {extra}."
-            )
-        acts = np.fromiter((actions[a] for a in agents), np.int64, len(agents))
+        acts = joint_actions(bool(self.agents), agents, actions)
         res = self._vec.step_arrays(acts[None])
         obs = self._obs(res.obs)
         rewards = {a: float(res.reward[0, j]) for j, a in enumerate(agents)}

@@ -68,7 +68,12 @@ from rsp_rllib.constants import (
     PZ_OBSERVATION_KEY,
 )
 from rsp_rllib.envs.env_config import merged_env_config
-from rsp_rllib.envs.jax_vector import JaxVectorEnv, strong, vector_functions
+from rsp_rllib.envs.jax_vector import (
+    JaxVectorEnv,
+    joint_actions,
+    strong,
+    vector_functions,
+)
 from rsp_rllib.envs.vector import ArrayObs, check_num_envs
 
 __all__ = [
@@ -610,20 +615,8 @@ class SMAXParallelEnv(ParallelEnv):
                 or, with ``strict_actions``, not available (the message names the
                 agent, the action and the available ones).
         """
-        if not self.agents:
-            raise RuntimeError(
-                "The episode is over (or was never started): call reset() before "
-                "step()."
-            )
         agents = self.possible_agents
-        if set(actions) != set(agents):
-            missing = sorted(set(agents) - set(actions))
-            extra = sorted(set(actions) - set(agents), key=str)
-            raise ValueError(
-                f"step() needs exactly one action per agent {agents}; missing: "
-                f"{missing}, unexpected: {extra}."
-            )
-        acts = np.fromiter((actions[a] for a in agents), np.int64, len(agents))
+        acts = joint_actions(bool(self.agents), agents, actions)
         bad = (acts < 0) | (acts >= self.n_actions)
         if self.strict_actions and not bad.any():
             bad = self._avail[np.arange(len(agents)), acts] == 0
