@@ -39,6 +39,9 @@ H_SHARED = "h"
 H_INDIVIDUAL = "h_ind"
 #: Kinds of RSP's individual trunk: a GRU like the shared one, or feed-forward.
 INDIVIDUAL_TRUNKS = ("gru", "mlp")
+#: Kinds of the (shared) agent network's trunk: pymarl's GRU, or feed-forward
+#: (EPyMARL's ``use_rnn: False``: ``fc -> ReLU -> Linear -> ReLU -> fc``).
+AGENT_TRUNKS = ("gru", "mlp")
 
 
 def is_width(x: object) -> bool:
@@ -179,12 +182,19 @@ def _individual_widths(
 class RecurrentQNetwork(nn.Module):
     """pymarl's GRU agent: ``Linear -> ReLU -> GRU -> Linear`` to Q-values.
 
+    With ``trunk="mlp"`` the GRU is a ``Linear(H, H) -> ReLU`` (EPyMARL's agent with
+    ``use_rnn: False``): each step's Q-values depend on its own input only. The
+    network keeps the state interface (``{"h": [B, H]}``) so that the runners and
+    the learner handle both trunks alike; a feed-forward trunk returns the state it
+    was given, unchanged.
+
     Args:
         obs_dim: Observation features L.
         n_actions: Actions A.
         n_agents: Agents n (size of the ID one-hot).
-        hidden: GRU width (pymarl2: 64).
+        hidden: GRU width (pymarl2: 64), or the feed-forward layers' width.
         agent_id_onehot: Feed the agent-ID one-hot to the first layer.
+        trunk: "gru" or "mlp" (:data:`AGENT_TRUNKS`).
     """
 
     def __init__(
@@ -195,15 +205,22 @@ class RecurrentQNetwork(nn.Module):
         *,
         hidden: int = 64,
         agent_id_onehot: bool = True,
+        trunk: str = "gru",
     ) -> None:
         super().__init__()
+        if trunk not in AGENT_TRUNKS:
+            raise ValueError(
+                f"RecurrentQNetwork: trunk must be one of {AGENT_TRUNKS}, got {trunk!r}"
+            )
         self.obs_dim = obs_dim
         self.n_agents = n_agents
         self.agent_id_onehot = agent_id_onehot
         self.input_layer, self.agent_embedding = _split_first_layer(
             obs_dim, hidden, n_agents if agent_id_onehot else 0
         )
-        self.trunk = GRUTrunk(hidden)
+        self.trunk = (
+            GRUTrunk(hidden) if trunk == "gru" else FeedForwardTrunk((hidden, hidden))
+        )
         self.head = nn.Linear(hidden, n_actions)
 
     def initial_state(self) -> dict[str, torch.Tensor]:
@@ -220,11 +237,15 @@ class RecurrentQNetwork(nn.Module):
             agent_index: ``[B, T]``.
             h0: ``[B, H]``.
 
-        Returns: Q ``[B, T, A]``, GRU features ``[B, T, H]`` and the last state.
+        Returns: Q ``[B, T, A]``, the trunk's features ``[B, T, H]`` and the last
+        state (``h0`` itself for a feed-forward trunk).
         """
         if self.agent_embedding is not None:
             z = z + self.agent_embedding(agent_index)
-        y, h = self.trunk(z, h0)
+        if isinstance(self.trunk, GRUTrunk):
+            y, h = self.trunk(z, h0)
+        else:
+            y, h = self.trunk(z), h0
         return self.head(y), y, h
 
     def forward(
@@ -250,7 +271,7 @@ class RSPRecurrentQNetwork(nn.Module):
       rows) over an individual trunk shared by all individual heads: by default
       feed-forward, ``fc -> ReLU -> Linear -> ReLU``; ``individual_trunk="gru"``
       makes it ``fc -> ReLU -> GRU`` like the shared one; with ``share_trunk`` the
-      heads sit on the shared network's GRU features instead.
+      heads sit on the shared network's trunk features instead.
 
     [decision] The individual trunk is feed-forward by default. Memory stays in
     the shared network, which Q_I,a only corrects (the gate g is memoryless too).
@@ -275,6 +296,8 @@ class RSPRecurrentQNetwork(nn.Module):
             for the feed-forward trunk the widths of its layers: an int ``w`` is
             ``(w, w)``, two layers; ``(w,)`` is one layer.
         individual_trunk: "mlp" (feed-forward, no state) or "gru".
+        trunk: The shared network's trunk, "gru" or "mlp" (see
+            :class:`RecurrentQNetwork`).
     """
 
     def __init__(
@@ -290,6 +313,7 @@ class RSPRecurrentQNetwork(nn.Module):
         gate_hidden: Sequence[int] = (32,),
         individual_hidden: int | Sequence[int] | None = None,
         individual_trunk: str = "mlp",
+        trunk: str = "gru",
     ) -> None:
         super().__init__()
         if individual_trunk not in INDIVIDUAL_TRUNKS:
@@ -309,7 +333,12 @@ class RSPRecurrentQNetwork(nn.Module):
         self.obs_dim = obs_dim
         self.n_agents = n_agents
         self.shared = RecurrentQNetwork(
-            obs_dim, n_actions, n_agents, hidden=hidden, agent_id_onehot=shared_agent_id
+            obs_dim,
+            n_actions,
+            n_agents,
+            hidden=hidden,
+            agent_id_onehot=shared_agent_id,
+            trunk=trunk,
         )
         first = [self.shared.input_layer]
         if share_trunk:

@@ -28,6 +28,8 @@ Layouts:
   (unmasked) and, with a weight network, ``rsp_gate`` ``[B, T, n]``.
 
 ``model_config`` keys: ``n_agents`` (required), ``hidden`` (GRU width, 64),
+``agent_trunk`` ("gru", pymarl's agent; or "mlp", feed-forward: EPyMARL's
+``use_rnn: False``, its state passed through unchanged),
 ``agent_id_onehot`` (True), ``obs_last_action`` (False here; QMIXConfig's
 default True: pymarl2's input of the agent's previous action, one-hot, zeros at
 an episode's first step; inference then needs the ``rsp_last_action`` column,
@@ -57,11 +59,16 @@ from torch import nn
 from rsp_rllib import constants as C
 from rsp_rllib.nn.action_selection import epsilon_greedy, linear_epsilon
 from rsp_rllib.nn.mixers import Mixer
-from rsp_rllib.nn.recurrent import RecurrentQNetwork, RSPRecurrentQNetwork
+from rsp_rllib.nn.recurrent import (
+    AGENT_TRUNKS,
+    RecurrentQNetwork,
+    RSPRecurrentQNetwork,
+)
 from rsp_rllib.rl_modules.spaces import flat_dim, parse_agent_spaces
 
 _DEFAULTS: dict[str, Any] = {
     "hidden": 64,
+    "agent_trunk": "gru",
     "agent_id_onehot": True,
     "obs_last_action": False,
     "epsilon_start": 1.0,
@@ -106,6 +113,11 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
             )
         if not (isinstance(cfg["hidden"], int) and cfg["hidden"] >= 1):
             raise ValueError(f"hidden must be an int >= 1, got {cfg['hidden']!r}")
+        if cfg["agent_trunk"] not in AGENT_TRUNKS:
+            raise ValueError(
+                f"{type(self).__name__}: agent_trunk must be one of {AGENT_TRUNKS}, "
+                f"got {cfg['agent_trunk']!r}"
+            )
         self.cfg = cfg
         self.n_agents = n_agents
         spaces = parse_agent_spaces(
@@ -412,6 +424,7 @@ class SharedRecurrentQModule(RecurrentQModule):
             self.n_agents,
             hidden=self.cfg["hidden"],
             agent_id_onehot=self.cfg["agent_id_onehot"],
+            trunk=self.cfg["agent_trunk"],
         )
 
 
@@ -440,6 +453,7 @@ class RSPRecurrentQModule(RecurrentQModule):
             gate_hidden=cfg["gate_hidden"],
             individual_hidden=cfg["individual_hidden"],
             individual_trunk=cfg["individual_trunk"] or "mlp",
+            trunk=cfg["agent_trunk"],
         )
 
 

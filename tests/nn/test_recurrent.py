@@ -189,3 +189,40 @@ def test_bad_input_shapes():
 def test_gate_needs_hidden_widths():
     with pytest.raises(ValueError, match="gate_hidden must not be empty"):
         RSPRecurrentQNetwork(5, 4, 3, hidden=8, gate_hidden=())
+
+
+@pytest.mark.parametrize("rsp", [False, True])
+def test_feed_forward_agent_trunk_is_memoryless(rsp):
+    """``trunk="mlp"``: each step's Q-values depend on that step's input only (EPyMARL's
+    ``use_rnn: False`` agent), the state passes through, and the layers are
+    ``fc -> ReLU -> Linear -> ReLU -> head``."""
+    torch.manual_seed(0)
+    if rsp:
+        net = RSPRecurrentQNetwork(5, 4, 3, hidden=16, trunk="mlp")
+        plain = net.shared
+    else:
+        net = plain = RecurrentQNetwork(5, 4, 3, hidden=16, trunk="mlp")
+    assert not any("gru" in name for name, _ in net.named_parameters())
+    obs = torch.randn(6, 7, 5)
+    idx = torch.arange(3).repeat(2).unsqueeze(1).expand(6, 7)
+    state = {k: torch.randn(6, v.shape[-1]) for k, v in net.initial_state().items()}
+    q, out_state, _ = net(obs, idx, state)
+    assert set(out_state) == set(state)
+    for k in state:
+        torch.testing.assert_close(out_state[k], state[k])
+    # Reversed time, another state: the same Q-values step by step.
+    q_rev, _, _ = net(
+        obs.flip(1), idx, {k: torch.zeros_like(v) for k, v in state.items()}
+    )
+    torch.testing.assert_close(q_rev.flip(1), q)
+    if not rsp:
+        first = plain.input_layer(obs) + plain.agent_embedding(idx)
+        expected = plain.head(torch.relu(plain.trunk.fc(torch.relu(first))))
+        torch.testing.assert_close(q, expected)
+
+
+def test_agent_trunk_must_be_known():
+    with pytest.raises(ValueError, match="trunk must be one of .*'lstm'"):
+        RecurrentQNetwork(5, 4, 3, trunk="lstm")
+    with pytest.raises(ValueError, match="trunk must be one of .*'lstm'"):
+        RSPRecurrentQNetwork(5, 4, 3, trunk="lstm")

@@ -71,6 +71,7 @@ from rsp_rllib.algorithms.torch_threads import (
 )
 from rsp_rllib.callbacks import RSPMetricsCallback
 from rsp_rllib.nn.mixers import Mixer, QMixer
+from rsp_rllib.nn.recurrent import AGENT_TRUNKS
 from rsp_rllib.rl_modules.q_networks import (
     MixerModule,
     RSPRecurrentQModule,
@@ -152,6 +153,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         self.mixer: type = QMixer
         self.mixer_config: dict[str, Any] = {}
         self.rnn_hidden_dim = 64
+        self.agent_trunk = "gru"
         self.epsilon_start = 1.0
         self.epsilon_finish = 0.05
         self.epsilon_anneal_steps = 100_000
@@ -188,6 +190,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         mixer: type = NotProvided,
         mixer_config: dict[str, Any] = NotProvided,
         rnn_hidden_dim: int = NotProvided,
+        agent_trunk: str = NotProvided,
         epsilon_start: float = NotProvided,
         epsilon_finish: float = NotProvided,
         epsilon_anneal_steps: int = NotProvided,
@@ -215,6 +218,11 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             mixer_config: Keyword arguments of the mixer, e.g.
                 ``{"embed_dim": 32, "hypernet_hidden": 64}`` for ``QMixer``.
             rnn_hidden_dim: Width of the agent network's fc layer and GRU.
+            agent_trunk: "gru" (pymarl's agent network, the default) or "mlp"
+                (feed-forward, ``fc -> ReLU -> Linear -> ReLU -> fc``, EPyMARL's
+                QMIX with ``use_rnn: False``): for tasks whose observation holds
+                what the agent needs. Its update skips the GRU's sequential
+                passes. RSP's shared network takes the same trunk.
             epsilon_start: Exploration rate at env step 0.
             epsilon_finish: Exploration rate after the anneal.
             epsilon_anneal_steps: Env steps of the linear anneal.
@@ -256,6 +264,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             "mixer": mixer,
             "mixer_config": mixer_config,
             "rnn_hidden_dim": rnn_hidden_dim,
+            "agent_trunk": agent_trunk,
             "epsilon_start": epsilon_start,
             "epsilon_finish": epsilon_finish,
             "epsilon_anneal_steps": epsilon_anneal_steps,
@@ -327,6 +336,10 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             check_int(
                 name, getattr(self, name), 0 if name == "epsilon_anneal_steps" else 1
             )
+        if self.agent_trunk not in AGENT_TRUNKS:
+            raise ValueError(
+                f"agent_trunk must be one of {AGENT_TRUNKS}, got {self.agent_trunk!r}"
+            )
         if self.train_batch_episodes > self.replay_capacity:
             raise ValueError(
                 f"train_batch_episodes={self.train_batch_episodes} is larger than the "
@@ -385,6 +398,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         model_config: dict[str, Any] = {
             "n_agents": len(self.get_agent_ids()),
             "hidden": int(self.rnn_hidden_dim),
+            "agent_trunk": self.agent_trunk,
             "agent_id_onehot": self.agent_id_onehot,
             "obs_last_action": self.obs_last_action,
             "epsilon_start": float(self.epsilon_start),

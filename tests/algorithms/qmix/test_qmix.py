@@ -74,6 +74,10 @@ def test_mixer_must_be_a_mixer_class():
         ({"reward_scale": 0}, "reward_scale must be a finite number > 0, got 0"),
         ({"reward_scale": float("inf")}, "reward_scale must be a finite number > 0"),
         ({"time_limit_terminal": "yes"}, "time_limit_terminal must be True or False"),
+        (
+            {"agent_trunk": "lstm"},
+            r"agent_trunk must be one of \('gru', 'mlp'\), got 'lstm'",
+        ),
     ],
 )
 def test_invalid_training_settings(training, match):
@@ -381,12 +385,17 @@ def test_checkpoint_round_trip(ray_start, tmp_path):
         restored.stop()
 
 
-def test_qmix_learns_the_homogeneous_task(ray_start):
-    """QMIX reaches most of the ideal return (25) on builtin/same_action."""
+@pytest.mark.parametrize("agent_trunk", ["gru", "mlp"])
+def test_qmix_learns_the_homogeneous_task(ray_start, agent_trunk):
+    """QMIX reaches most of the ideal return (25) on builtin/same_action, with the
+    GRU agent network and with the feed-forward one (EPyMARL's QMIX: no last-action
+    input)."""
     config = (
         QMIXConfig()
         .task("builtin/same_action")
         .training(
+            agent_trunk=agent_trunk,
+            obs_last_action=agent_trunk == "gru",
             epsilon_anneal_steps=8000,
             train_batch_episodes=32,
             replay_capacity=1000,
@@ -404,6 +413,8 @@ def test_qmix_learns_the_homogeneous_task(ray_start):
     )
     algo = build(config)
     try:
+        net = algo.get_module(C.SHARED_MODULE_ID).net
+        assert isinstance(net.trunk, GRUTrunk) == (agent_trunk == "gru")
         while algo.train()[NUM_ENV_STEPS_SAMPLED_LIFETIME] < 25_000:
             pass
         assert algo.eval_env_runner.config.explore is False
@@ -611,3 +622,20 @@ def test_the_target_pass_reuses_inputs_only_of_the_very_same_batch(ray_start):
         assert not torch.equal(fresh_a, fresh_b)
     finally:
         algo.stop()
+
+
+def test_agent_trunk_is_part_of_the_checkpoint_structure():
+    """A GRU checkpoint does not restore into a feed-forward config (and back), and a
+    config saved before ``agent_trunk`` existed reads as the GRU one."""
+    from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+
+    from rsp_rllib.checkpoints import config_differences
+
+    gru = QMIXConfig().task("builtin/same_action")
+    mlp = QMIXConfig().task("builtin/same_action").training(agent_trunk="mlp")
+    diffs = config_differences(gru, mlp)
+    assert len(diffs) == 1 and "'agent_trunk': 'gru'" in diffs[0], diffs
+    assert "'agent_trunk': 'mlp'" in diffs[0]
+    old = gru.get_state()
+    del old["agent_trunk"]
+    assert config_differences(AlgorithmConfig.from_state(old), gru) == []
