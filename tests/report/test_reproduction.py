@@ -264,3 +264,16 @@ def test_progress_counts_runs_at_the_budget_and_times_what_is_left(tmp_path):
     empty = progress_table(runs.iloc[:0], grid=(part,)).set_index("algo")
     assert empty.loc["mappo", "left"] == [0, 1, 2]
     assert np.isnan(empty.loc["mappo", "left_h"])
+
+
+def test_claim3_stays_on_the_ablation_task_when_other_smax_tasks_have_runs():
+    """The ablations run on smacv2_5_units; a run on smacv2_10_units (sorted first)
+    once moved claim 3's row there, where no ablation runs exist."""
+    runs = _ablation_runs(0.2, 0.2)
+    other = runs[runs["algo"] == "mappo-rsp"].assign(env="smax/smacv2_10_units")
+    runs = pd.concat([runs, other], ignore_index=True)
+    table = claims(runs, ["smax/smacv2_10_units", "smax/smacv2_5_units"], [])
+    rows = table[table["claim"] == CLAIMS[3]]
+    assert set(rows["task"]) == {"smax/smacv2_5_units"}
+    got = rows[rows["base"] == "mappo-rsp"].iloc[0]
+    assert got["verdict"].startswith("holds"), got["verdict"]

@@ -141,6 +141,10 @@ GRID = (
 )
 
 
+#: The tasks of claim 3's ablations (the grid's claim-3 part: smacv2_5_units).
+ABLATION_TASKS = tuple(t for part in GRID if part.claim == 3 for t, _ in part.tasks)
+
+
 def progress_table(runs: pd.DataFrame, grid=GRID) -> pd.DataFrame:
     """The grid cell by cell against the finished runs: ``done`` seeds (runs that
     reached the cell's budget), ``left`` (the seeds still to run, from seed 0 up),
@@ -450,14 +454,14 @@ def _claim3_verdict(gate: str, pref: str) -> str:
     return "cannot tell"  # No difference in either half at this budget.
 
 
-def _claim3_rows(runs: pd.DataFrame, smax_tasks) -> list[dict]:
-    """Claim 3 (ablations, first SMAX task): without the weight network the final
-    greedy metric is lower; without the preference loss the learning curve is
-    lower (``eval_*_auc``: learned later)."""
+def _claim3_rows(runs: pd.DataFrame, ablation_tasks) -> list[dict]:
+    """Claim 3 (ablations, on each of ``ablation_tasks``): without the weight network
+    the final greedy metric is lower; without the preference loss the learning
+    curve is lower (``eval_*_auc``: learned later)."""
     rows = []
     col = _metric(runs)
     auc = col.replace("_mean", "") + "_auc"
-    for env in smax_tasks[:1]:
+    for env in ablation_tasks:
         for rsp, (nogate, nopref) in ABLATIONS.items():
             full, ng = _values(runs, env, rsp, col), _values(runs, env, nogate, col)
             full_auc = _values(runs, env, rsp, auc)
@@ -479,13 +483,17 @@ def _claim3_rows(runs: pd.DataFrame, smax_tasks) -> list[dict]:
     return rows
 
 
-def claims(runs: pd.DataFrame, smax_tasks, grf_tasks) -> pd.DataFrame:
+def claims(
+    runs: pd.DataFrame, smax_tasks, grf_tasks, ablation_tasks=ABLATION_TASKS
+) -> pd.DataFrame:
     """One row per (claim, task, base): the paper's statement, the numbers and the
-    verdict, from ``runs`` (``runs_table``)."""
+    verdict, from ``runs`` (``runs_table``). Claim 3 is judged on
+    ``ablation_tasks`` (default: the grid's, :data:`ABLATION_TASKS`), whatever
+    other SMAX tasks hold runs."""
     rows = [
         *_claim1_rows(runs, smax_tasks),
         *_claim2_rows(runs, grf_tasks),
-        *_claim3_rows(runs, smax_tasks),
+        *_claim3_rows(runs, ablation_tasks),
     ]
     return pd.DataFrame(rows, columns=["claim", "task", "base", "measured", "verdict"])
 
