@@ -330,7 +330,7 @@ def main(argv: list[str]) -> int:
         args.steps = _steps(args.steps)
     except argparse.ArgumentTypeError as err:
         p.error(str(err))
-    if (args.set or args.task != TASK) and not args.tag:
+    if (args.set or args.task != TASK) and not args.tag and not args.table_only:
         p.error(
             "--set and --task need --tag NAME (their runs are kept apart from the "
             "defaults')"

@@ -84,5 +84,28 @@ def test_sides_runs_only_the_named_side_and_skips_finished_runs(
 
 def test_the_jax_task_needs_a_tag(sbs, capsys):
     with pytest.raises(SystemExit):
-        sbs.main(["--task", "mpe/simple_spread_jax", "--table-only"])
+        sbs.main(
+            [
+                "--task",
+                "mpe/simple_spread_jax",
+                "--epymarl",
+                "E",
+                "--epymarl-python",
+                "P",
+            ]
+        )
     assert "--set and --task need --tag NAME" in capsys.readouterr().err
+
+
+def test_table_only_takes_the_runs_flags_without_a_tag(sbs, monkeypatch, tmp_path):
+    """``--table-only`` runs nothing, so a results README's ``$S --table-only`` with
+    ``--task`` in ``$S`` just rewrites the table."""
+    written = []
+    monkeypatch.setattr(sbs, "table", lambda out, every: written.append(out) or None)
+    monkeypatch.setattr(sbs, "markdown", lambda df, every: "table")
+    monkeypatch.setattr(sbs, "plot", lambda df, path: None)
+    out = tmp_path / "bench"
+    out.mkdir()
+    args = ["--task", "mpe/simple_spread_jax", "--out", str(out), "--table-only"]
+    assert sbs.main(args) == 0
+    assert written == [out] and (out / "side_by_side.md").read_text() == "table"
