@@ -70,6 +70,21 @@ def test_running_statistics_merge_equals_one_pass_and_survive_state():
     )
 
 
+def test_statistics_equal_a_float64_pass_over_the_alive_rows():
+    # The running statistics use only alive rows, in float64: they equal numpy's
+    # mean / std of exactly those rows to float64 rounding, whatever dead agents hold.
+    rng = np.random.default_rng(7)
+    obs = rng.normal(loc=3.0, scale=2.0, size=(40, 5, 6)).astype(np.float32)
+    alive = rng.random((40, 5)) > 0.3
+    obs[~alive] = 1e6
+    target = PreferenceTarget(0.25, 0.5)
+    target.compute(obs, alive)
+    rows = obs[alive].astype(np.float64)
+    np.testing.assert_allclose(target._mean.numpy(), rows.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(target.sigma().numpy(), rows.std(0), rtol=1e-12)
+    assert target._count == alive.sum()
+
+
 def test_padding_and_dead_agents_stay_out_of_the_statistics():
     rng = np.random.default_rng(4)
     obs = rng.normal(size=(2, 6, 3, 4))
