@@ -177,34 +177,36 @@ class PreferenceTarget:
         obs = torch.as_tensor(obs, dtype=torch.float32)
         lead = obs.shape[:-2]
         n, L = obs.shape[-2:]
-        x = obs.reshape(-1, n, L)
+        total = math.prod(lead)
         a = (
-            torch.ones(x.shape[:2], dtype=torch.float32)
+            torch.ones((total, n), dtype=torch.float32)
             if alive is None
             else torch.as_tensor(alive).reshape(-1, n).to(torch.float32)
         )
         v = (
             None
             if valid is None
-            else torch.as_tensor(valid).reshape(-1).to(torch.float32) > 0
+            else torch.as_tensor(valid).reshape(lead).to(torch.float32) > 0
         )
         if v is not None and not bool(v.all()):
             # Padding rows (most of a batch of short SMAX episodes) get os = x = 0
             # without passing over their [n, L] observations; the valid rows get
             # exactly what they would get in the padded computation (padding has
-            # weight 0 in the statistics).
-            rows = v.nonzero().squeeze(1)
-            x_v, a_v = x[rows], a[rows]
+            # weight 0 in the statistics). They are gathered from ``obs`` as it
+            # comes (often a non-contiguous slice of the train batch), never
+            # copying the padded whole.
+            rows = v.reshape(-1).nonzero().squeeze(1)
+            x_v, a_v = obs[v.nonzero(as_tuple=True)], a[rows]
         else:
-            rows, x_v, a_v = None, x, a
+            rows, x_v, a_v = None, obs.reshape(-1, n, L), a
         if update:
             self._update(x_v, a_v)
         os_t, spread, tau = self._rows(x_v, a_v)
         if rows is not None:
-            os_t = torch.zeros(x.shape[0], dtype=torch.float32).index_copy(
+            os_t = torch.zeros(total, dtype=torch.float32).index_copy(
                 0, rows, os_t
             )
-            spread = torch.zeros(x.shape[0], dtype=torch.float32).index_copy(
+            spread = torch.zeros(total, dtype=torch.float32).index_copy(
                 0, rows, spread
             )
         target = smooth_step(tau - spread, self.gamma)
