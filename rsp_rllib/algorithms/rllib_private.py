@@ -18,6 +18,9 @@ run.
   read by its subclass ``rsp_rllib.connectors.time_dim.FastAddTimeDimToBatchAndZeroPad``
   (which re-implements the piece's learner branch; its tests compare the two pieces'
   batches, so a changed branch upstream fails there too).
+* ``ray.rllib.env.single_agent_episode._REWARDS_BOX_SPACE``: the space of an
+  episode's rewards buffer (``ArrayEnvRunner`` builds numpy episodes from arrays,
+  and its test compares them with the ones RLlib's constructor builds).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from typing import Any
 __all__ = [
     "learner_connector",
     "registered_env_creator",
+    "rewards_box_space",
     "user_connector_factories",
 ]
 
@@ -54,3 +58,10 @@ def registered_env_creator(name: str) -> Callable | None:
     if _global_registry.contains(ENV_CREATOR, name):
         return _global_registry.get(ENV_CREATOR, name)
     return None
+
+
+def rewards_box_space() -> Any:
+    """The gym space RLlib gives a SingleAgentEpisode's rewards buffer."""
+    from ray.rllib.env import single_agent_episode
+
+    return single_agent_episode._REWARDS_BOX_SPACE

@@ -56,6 +56,8 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.env.env_runner import NUM_ENV_STEP_FAILURES_LIFETIME
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
+from ray.rllib.env.single_agent_episode import SingleAgentEpisode
+from ray.rllib.env.utils.infinite_lookback_buffer import InfiniteLookbackBuffer
 from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import (
     NUM_AGENT_STEPS_SAMPLED,
@@ -70,7 +72,10 @@ from ray.rllib.utils.metrics import (
 )
 
 from rsp_rllib import constants as C
-from rsp_rllib.algorithms.rllib_private import user_connector_factories
+from rsp_rllib.algorithms.rllib_private import (
+    rewards_box_space,
+    user_connector_factories,
+)
 from rsp_rllib.env_runners.batched_metrics import BatchedMetricsEnvRunner
 from rsp_rllib.envs.array_envs import make_array_env
 from rsp_rllib.envs.vector import (
@@ -224,7 +229,93 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
         return alive_won_infos(self._agent_ids, ep.alive[s], won)
 
     def _chunk(self, ep: _Episode, t1: int, terminated: bool, truncated: bool):
-        """The episode's data from ``ep.t0`` to ``t1`` as a MultiAgentEpisode."""
+        """The episode's data from ``ep.t0`` to ``t1`` as a MultiAgentEpisode.
+
+        Numpy episodes (RLlib's default ``episodes_to_numpy``) are assembled from
+        the arrays directly (``_numpy_chunk``); otherwise, and for a chunk without
+        a step, RLlib's constructor builds them from per-step dicts, as its runner
+        does (``_dict_chunk``). Both give the same episodes (test)."""
+        if self.config.episodes_to_numpy and t1 > ep.t0:
+            return self._numpy_chunk(ep, t1, terminated, truncated)
+        return self._dict_chunk(ep, t1, terminated, truncated)
+
+    def _numpy_chunk(
+        self, ep: _Episode, t1: int, terminated: bool, truncated: bool
+    ) -> MultiAgentEpisode:
+        """``_dict_chunk(...).to_numpy()`` without the per-step dicts: each agent's
+        buffers are copies of its slices of the episode's arrays (the dtypes
+        RLlib's ``to_numpy`` gives them), every agent acting at every step."""
+        ids = self._agent_ids
+        t0 = ep.t0
+        lb = 1 if t0 > 0 else 0
+        obs_rows, act_rows = slice(t0 - lb, t1 + 1), slice(t0 - lb, t1)
+        done = dict.fromkeys(ids, True)
+        episode = MultiAgentEpisode(
+            id_=ep.id_,
+            observation_space=self.env.single_observation_space,
+            action_space=self.env.single_action_space,
+            terminateds={**done, _ALL: True} if terminated else False,
+            truncateds={**done, _ALL: True} if truncated else False,
+            env_t_started=t0,
+            agent_t_started=dict.fromkeys(ids, t0),
+            len_lookback_buffer=lb,
+            agent_module_ids=dict.fromkeys(ids, self._module_id),
+            agent_to_module_mapping_fn=self.config.policy_mapping_fn,
+        )
+        # What RLlib's constructor sets from the per-step data it is given.
+        episode.env_t = t1
+        agent_t = list(range(t0 - lb, t1 + 1))
+        infos = [self._infos_of(ep, s) for s in range(t0 - lb, t1 + 1)]
+        seq_no = ep.seq_no[act_rows]
+        for j, aid in enumerate(ids):
+            obs = {
+                C.ACTION_MASK_KEY: ep.avail[obs_rows, j].copy(),
+                C.OBS_KEY: ep.obs[obs_rows, j].copy(),
+            }
+            if ep.state is not None:
+                obs[C.STATE_KEY] = ep.state[obs_rows].copy()
+            extra = {
+                Columns.ACTION_DIST_INPUTS: ep.dist[act_rows, j].copy(),
+                Columns.ACTION_LOGP: ep.logp[act_rows, j].copy(),
+                WEIGHTS_SEQ_NO: seq_no.copy(),
+            }
+            if ep.h:
+                extra[Columns.STATE_OUT] = {
+                    k: v[act_rows, j].copy() for k, v in ep.h.items()
+                }
+            episode.agent_episodes[aid] = SingleAgentEpisode(
+                agent_id=aid,
+                module_id=self._module_id,
+                multi_agent_episode_id=ep.id_,
+                observations=InfiniteLookbackBuffer(obs, lookback=lb),
+                observation_space=episode.observation_space.get(aid),
+                infos=InfiniteLookbackBuffer(
+                    [step.get(aid, {}) for step in infos], lookback=lb
+                ),
+                actions=InfiniteLookbackBuffer(
+                    ep.actions[act_rows, j].copy(), lookback=lb
+                ),
+                action_space=episode.action_space.get(aid),
+                rewards=InfiniteLookbackBuffer(
+                    ep.rewards[act_rows, j].copy(),
+                    lookback=lb,
+                    space=rewards_box_space(),
+                ),
+                extra_model_outputs={
+                    k: InfiniteLookbackBuffer(v, lookback=lb) for k, v in extra.items()
+                },
+                terminated=terminated,
+                truncated=truncated,
+                t_started=t0,
+                len_lookback_buffer=lb,
+            )
+            episode.env_t_to_agent_t[aid] = InfiniteLookbackBuffer(
+                list(agent_t), lookback=lb
+            )
+        return episode
+
+    def _dict_chunk(self, ep: _Episode, t1: int, terminated: bool, truncated: bool):
+        """The chunk built by RLlib's MultiAgentEpisode from per-step dicts."""
         ids = self._agent_ids
         t0 = ep.t0
         lb = 1 if t0 > 0 else 0

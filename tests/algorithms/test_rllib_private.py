@@ -102,3 +102,12 @@ def test_the_time_dim_piece_has_what_its_fast_subclass_reads():
     assert AddTimeDimToBatchAndZeroPad(as_learner_connector=True)._as_learner_connector
     assert not AddTimeDimToBatchAndZeroPad()._as_learner_connector
     assert callable(AddTimeDimToBatchAndZeroPad._get_max_seq_len)
+
+
+def test_the_rewards_space_is_the_one_episodes_give_their_rewards():
+    from ray.rllib.env.single_agent_episode import SingleAgentEpisode
+
+    from rsp_rllib.algorithms.rllib_private import rewards_box_space
+
+    episode = SingleAgentEpisode(observations=[0, 1], actions=[0], rewards=[1.0])
+    assert episode.rewards.space is rewards_box_space()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from ray.rllib.core.columns import Columns
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 
 from rsp_rllib import constants as C
@@ -82,6 +83,99 @@ def test_same_episodes_as_rllibs_runner(how):
     finally:
         ours.stop()
         theirs.stop()
+
+
+def _buffer(buf) -> dict:
+    return {
+        "data": buf.data,
+        "lookback": buf.lookback,
+        "finalized": buf.finalized,
+        "space": buf.space,
+    }
+
+
+def _assert_same(a, b, where: str) -> None:
+    """Deep equality of nested dicts / lists / arrays, dtypes included."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and list(a) == list(b), where
+        for k in a:
+            _assert_same(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same(x, y, f"{where}[{i}]")
+    elif isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray), where
+        assert a.dtype == b.dtype and a.shape == b.shape, where
+        np.testing.assert_array_equal(a, b, err_msg=where)
+    else:
+        assert type(a) is type(b) and a == b, where
+
+
+def _episode_fields(e) -> dict:
+    out = {
+        "id": e.id_,
+        "env_t": e.env_t,
+        "env_t_started": e.env_t_started,
+        "agent_t_started": dict(e.agent_t_started),
+        "lookback": e._len_lookback_buffers,
+        "flags": [e.is_terminated, e.is_truncated],
+        "hanging": [
+            dict(e._hanging_actions_end),
+            dict(e._hanging_extra_model_outputs_end),
+            dict(e._hanging_rewards_end),
+            dict(e._hanging_rewards_begin),
+        ],
+        "env_t_to_agent_t": {k: _buffer(v) for k, v in e.env_t_to_agent_t.items()},
+        "agents": {},
+    }
+    for aid, sa in e.agent_episodes.items():
+        out["agents"][aid] = {
+            "ids": [sa.agent_id, sa.module_id, sa.multi_agent_episode_id],
+            "t": [sa.t_started, sa.t, len(sa)],
+            "flags": [sa.is_terminated, sa.is_truncated, sa.is_numpy],
+            "spaces": [sa.observation_space, sa.action_space],
+            "observations": _buffer(sa.observations),
+            "infos": _buffer(sa.infos),
+            "actions": _buffer(sa.actions),
+            "rewards": _buffer(sa.rewards),
+            "extra": {k: _buffer(v) for k, v in sa.extra_model_outputs.items()},
+        }
+    return out
+
+
+@pytest.mark.parametrize(
+    "task, recurrent", [(TASK, False), (TASK, True), ("builtin/same_action", False)]
+)
+def test_numpy_chunks_equal_rllibs_constructor_then_to_numpy(task, recurrent):
+    """The episodes assembled from the arrays are, field by field (dtypes, lookback
+    buffers, agent-step maps, flags, infos, model outputs), the ones RLlib's
+    MultiAgentEpisode builds from per-step dicts and ``to_numpy()`` converts:
+    ongoing chunks (with and without a lookback step) and finished episodes, with
+    and without a recurrent module's state outputs."""
+    runner = ArrayEnvRunner(config=_config(task).recurrent(recurrent))
+    seen = []
+    build = runner._chunk
+
+    def checked(ep, t1, terminated, truncated):
+        mine = build(ep, t1, terminated, truncated)
+        ref = runner._dict_chunk(ep, t1, terminated, truncated).to_numpy()
+        _assert_same(_episode_fields(mine), _episode_fields(ref), "episode")
+        seen.append((ep.t0 > 0, terminated, truncated))
+        return mine
+
+    runner._chunk = checked
+    try:
+        for _ in range(3):  # Later calls continue chunks (a lookback step).
+            episodes = runner.sample(num_timesteps=40, explore=True)
+            assert all(e.is_numpy for e in episodes)
+            agent = next(iter(episodes[0].agent_episodes.values()))
+            assert (Columns.STATE_OUT in agent.extra_model_outputs) == recurrent
+        kinds = set(seen)
+        assert (True, False, False) in kinds  # A continued, ongoing chunk.
+        assert any(done for _, done, _ in kinds)  # Finished episodes.
+    finally:
+        runner.stop()
 
 
 def test_episode_mode_starts_exactly_the_episodes_it_returns():
