@@ -1,10 +1,11 @@
 """A learner change against the code before it: the same batch, the same numbers,
-the seconds of an update, interleaved.
+the seconds of an update, interleaved. With ``--train STEPS``: whole training runs
+instead, for changes outside the learner (env runners, connectors).
 
 Usage:
     python scripts/learner_ab.py --base REV [--algos qmix qmix-rsp]
         [--task smax/smacv2_5_units] [--updates 5] [--rounds 3] [--seed 0]
-        [--out results/testbeds/learner_ab/NAME.md] [--note TEXT]
+        [--train STEPS] [--out results/testbeds/learner_ab/NAME.md] [--note TEXT]
 
 ``REV`` is a git revision of this repository (e.g. the commit before a change);
 it is checked out into a temporary worktree (removed afterwards) and compared with
@@ -17,11 +18,19 @@ the "numbers"), then times ``--updates`` more. The table gives the seconds per
 update of each checkout per round, their ratio, the medians, and whether the
 numbers are identical (they must be, for a change that only makes an update
 faster). Written atomically; the processes print one JSON line each.
+
+With ``--train STEPS`` each process instead runs ``rsp-rllib train --algo ALGO
+--env TASK --steps STEPS --seed SEED`` (the CLI's defaults otherwise, greedy
+evaluation only at the end): the table gives its training env steps/s
+(``summary.json``'s ``env_steps_per_s``) and the numbers are the run's training
+return, RSA and final greedy return, which the same seed makes identical for a
+change that only makes training faster.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import json
 import os
@@ -67,6 +76,27 @@ def worker(algo: str, task: str, updates: int, seed: int) -> dict:
     }
 
 
+def train_worker(algo: str, task: str, steps: int, seed: int) -> dict:
+    """One checkout's training run (run with that checkout importable)."""
+    from rsp_rllib.experiments.cli import main as cli
+
+    with tempfile.TemporaryDirectory(prefix="train-ab-") as out:
+        argv = ["train", "--algo", algo, "--env", task, "--steps", str(steps)]
+        argv += ["--seed", str(seed), "--eval-every", str(10 * steps)]
+        argv += ["--out", out, "--quiet"]
+        with contextlib.redirect_stdout(sys.stderr):
+            code = cli(argv)
+        if code:
+            raise SystemExit(f"rsp-rllib {' '.join(argv)} exited {code}")
+        summary = json.loads((Path(out) / "summary.json").read_text())
+    keys = ("episode_return_mean", "rsa_mean", "eval_return_mean")
+    return {
+        "env_steps": summary["env_steps"],
+        "numbers": [repr(summary[k]) for k in keys],
+        "env_steps_per_s": summary["env_steps_per_s"],
+    }
+
+
 def _run(checkout: Path, args: argparse.Namespace, algo: str) -> dict:
     """``worker`` in a fresh process that imports rsp_rllib from ``checkout``."""
     env = {**os.environ, "PYTHONPATH": str(checkout)}
@@ -82,6 +112,8 @@ def _run(checkout: Path, args: argparse.Namespace, algo: str) -> dict:
         "--seed",
         str(args.seed),
     ]
+    if args.train:
+        cmd += ["--train", str(args.train)]
     done = subprocess.run(cmd, cwd=checkout, env=env, capture_output=True, text=True)
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     if done.returncode != 0 or not lines:
@@ -129,6 +161,41 @@ def table(
     return "\n".join(lines) + "\n"
 
 
+def train_table(
+    args: argparse.Namespace, base_rev: str, new_version: str, results: dict
+) -> str:
+    """The Markdown report of ``--train`` runs (``results`` as in ``table``)."""
+    lines = [
+        f"# {', '.join(results)} training: {base_rev} against {new_version}",
+        "",
+        f"Written by `python scripts/learner_ab.py --base {base_rev} --algos "
+        f"{' '.join(results)} --task {args.task} --train {args.train} "
+        f"--rounds {args.rounds} --seed {args.seed}` on "
+        f"{datetime.date.today().isoformat()}"
+        + (f" ({args.note})" if args.note else "")
+        + ". Training env steps/s of `rsp-rllib train` (the CLI's defaults), each "
+        "checkout in its own process per round, base first; numbers = the run's "
+        "training return, RSA and final greedy return.",
+        "",
+        "| algo | env steps | round | base env steps/s | new env steps/s | "
+        "new / base | numbers identical |",
+        "|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for algo, rounds in results.items():
+        for i, (a, b) in enumerate(rounds):
+            same = a["numbers"] == b["numbers"]
+            lines.append(
+                f"| {algo} | {a['env_steps']} | {i} | {a['env_steps_per_s']:.0f} | "
+                f"{b['env_steps_per_s']:.0f} | "
+                f"{b['env_steps_per_s'] / a['env_steps_per_s']:.2f} | "
+                f"{'yes' if same else 'NO'} |"
+            )
+        ma = statistics.median(a["env_steps_per_s"] for a, _ in rounds)
+        mb = statistics.median(b["env_steps_per_s"] for _, b in rounds)
+        lines.append(f"| {algo} | | median | {ma:.0f} | {mb:.0f} | {mb / ma:.2f} | |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(usage=__doc__)
     p.add_argument("--base", help="git revision to compare this checkout with")
@@ -137,18 +204,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--updates", type=int, default=5)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--train", type=int, default=None, metavar="STEPS")
     p.add_argument("--out", default=None, help="Markdown file (default: print)")
     p.add_argument("--note", default="", help="a line on the conditions (load)")
     p.add_argument("--worker", metavar="ALGO", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
-        print(json.dumps(worker(args.worker, args.task, args.updates, args.seed)))
+        if args.train:
+            out = train_worker(args.worker, args.task, args.train, args.seed)
+        else:
+            out = worker(args.worker, args.task, args.updates, args.seed)
+        print(json.dumps(out))
         return 0
     if not args.base:
         p.error("--base REV is required")
     for name in ("updates", "rounds"):
         if getattr(args, name) < 1:
             p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.train is not None and args.train < 1:
+        p.error(f"--train must be >= 1 env steps, got {args.train}")
     rev = subprocess.run(
         ["git", "rev-parse", "--short", f"{args.base}^{{commit}}"],
         cwd=ROOT,
@@ -172,9 +246,14 @@ def main(argv: list[str] | None = None) -> int:
             for algo in args.algos:
                 a, b = _run(worktree, args, algo), _run(ROOT, args, algo)
                 results[algo].append((a, b))
+                key, unit = (
+                    ("env_steps_per_s", "env steps/s")
+                    if args.train
+                    else ("s_per_update", "s")
+                )
                 print(
-                    f"round {r} {algo}: base {a['s_per_update']:.3f} s, new "
-                    f"{b['s_per_update']:.3f} s",
+                    f"round {r} {algo}: base {a[key]:.3f} {unit}, new "
+                    f"{b[key]:.3f} {unit}",
                     flush=True,
                 )
     finally:
@@ -186,7 +265,9 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
     from rsp_rllib.experiments.code_version import code_version
 
-    text = table(args, base_rev, code_version(), results)
+    text = (train_table if args.train else table)(
+        args, base_rev, code_version(), results
+    )
     if args.out:
         from rsp_rllib.experiments.files import atomic_write_bytes
 

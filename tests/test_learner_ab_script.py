@@ -46,11 +46,31 @@ def test_table_gives_ratios_medians_and_whether_the_numbers_agree(ab):
     assert "| qmix-rsp | 100 | 0 | 0.500 | 0.500 | 1.00 | NO |" in lines
 
 
+def test_train_table_gives_speed_ratios_and_whether_the_runs_agree(ab):
+    args = argparse.Namespace(task="smax/3m", train=40000, rounds=2, seed=1, note="")
+
+    def run(speed: float, ret: str = "1.5") -> dict:
+        return {
+            "env_steps": 40000,
+            "numbers": [ret, "0.5", "2.0"],
+            "env_steps_per_s": speed,
+        }
+
+    results = {"mappo": [(run(1000), run(1500)), (run(1200), run(1200, "1.6"))]}
+    lines = ab.train_table(args, "abc1234", "0.1.0+gdef", results).splitlines()
+    assert lines[0] == "# mappo training: abc1234 against 0.1.0+gdef"
+    assert "--train 40000 --rounds 2 --seed 1" in lines[2]
+    assert "| mappo | 40000 | 0 | 1000 | 1500 | 1.50 | yes |" in lines
+    assert "| mappo | 40000 | 1 | 1200 | 1200 | 1.00 | NO |" in lines
+    assert "| mappo | | median | 1100 | 1350 | 1.23 | |" in lines
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
         ([], "--base REV is required"),
         (["--base", "HEAD", "--updates", "0"], "--updates must be >= 1"),
+        (["--base", "HEAD", "--train", "0"], "--train must be >= 1 env steps"),
         (["--base", "no-such-revision-xyz"], "is not a commit of this repository"),
     ],
 )

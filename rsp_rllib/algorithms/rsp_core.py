@@ -203,12 +203,8 @@ class PreferenceTarget:
             self._update(x_v, a_v)
         os_t, spread, tau = self._rows(x_v, a_v)
         if rows is not None:
-            os_t = torch.zeros(total, dtype=torch.float32).index_copy(
-                0, rows, os_t
-            )
-            spread = torch.zeros(total, dtype=torch.float32).index_copy(
-                0, rows, spread
-            )
+            os_t = torch.zeros(total, dtype=torch.float32).index_copy(0, rows, os_t)
+            spread = torch.zeros(total, dtype=torch.float32).index_copy(0, rows, spread)
         target = smooth_step(tau - spread, self.gamma)
         return TargetBatch(
             os=os_t.reshape(lead),
