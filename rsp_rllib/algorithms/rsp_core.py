@@ -133,9 +133,10 @@ class PreferenceTarget:
         if count <= 0:
             return
         # Only the rows of weight > 0 (alive agents), one float64 copy of them
-        # modified in place, and the weighted sums as matrix-vector products: on a
-        # 10-agent SMAX batch 7x faster than the elementwise passes over every row,
-        # and the same statistics to float64 rounding (test).
+        # modified in place, and the weighted sums as matrix-vector products
+        # (fewer passes over memory than elementwise products over every row; the
+        # same statistics to float64 rounding, test; the speed-up is measured in
+        # results/testbeds/fast_path.md).
         keep = (w > 0).nonzero().squeeze(1)
         x = obs.reshape(-1, obs.shape[-1]).index_select(0, keep).to(torch.float64)
         wk = w.index_select(0, keep).to(torch.float64)
