@@ -85,6 +85,25 @@ def test_statistics_equal_a_float64_pass_over_the_alive_rows():
     assert target._count == alive.sum()
 
 
+def test_a_non_contiguous_slice_gives_what_its_copy_gives():
+    # QMIX-RSP hands the target a time slice of the padded train batch; its valid
+    # rows are gathered from the view, never from a copy of the padded whole.
+    rng = np.random.default_rng(8)
+    obs = torch.as_tensor(rng.normal(size=(4, 9, 3, 5)), dtype=torch.float32)
+    alive = torch.as_tensor(rng.random((4, 9, 3)) > 0.2)
+    valid = torch.ones(4, 9, dtype=torch.bool)
+    valid[1, 4:] = valid[3, 2:] = False
+    view = obs[:, :7]
+    assert not view.is_contiguous()
+    a, b = PreferenceTarget(0.25, 0.5), PreferenceTarget(0.25, 0.5)
+    out_a = a.compute(view, alive[:, :7], valid[:, :7])
+    out_b = b.compute(view.contiguous(), alive[:, :7].contiguous(), valid[:, :7])
+    for field in ("os", "spread", "target"):
+        assert torch.equal(getattr(out_a, field), getattr(out_b, field)), field
+    assert torch.equal(a.sigma(), b.sigma())
+    assert out_a.target.shape == (4, 7)
+
+
 def test_padding_and_dead_agents_stay_out_of_the_statistics():
     rng = np.random.default_rng(4)
     obs = rng.normal(size=(2, 6, 3, 4))
