@@ -137,3 +137,20 @@ def test_the_evaluation_interval_follows_an_overridden_train_batch():
         ),
     )
     assert kept.evaluation_interval == 3
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        ({}, "feed-forward"),
+        ({"trunk": "gru"}, "gru actor, mlp critic"),
+    ],
+)
+def test_the_summary_names_mappos_networks(overrides, expected):
+    from rsp_rllib.experiments.train import _mappo_variant
+
+    config = build_config(algo="mappo", env="builtin/same_action", seed=0)
+    for key, value in overrides.items():
+        setattr(config, key, value)
+    assert _mappo_variant(config) == expected
+    assert _mappo_variant(config.recurrent()) == "rMAPPO"

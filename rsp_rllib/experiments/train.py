@@ -482,9 +482,16 @@ def _init_ray(config: Any) -> None:
 
 
 def _mappo_variant(config: Any) -> str | None:
+    """MAPPO's networks in words: "rMAPPO" (``recurrent()``'s settings),
+    "feed-forward" (MLP actor and critic), else the actor's and critic's trunks
+    (e.g. a GRU actor set with ``--set trunk=gru`` and an MLP critic)."""
     if not hasattr(config, "is_recurrent"):
         return None
-    return "rMAPPO" if config.is_recurrent else "feed-forward"
+    if config.is_recurrent:
+        return "rMAPPO"
+    if config.trunk == "mlp" and config.critic_trunk == "mlp":
+        return "feed-forward"
+    return f"{config.trunk} actor, {config.critic_trunk} critic"
 
 
 def _start_line(algo: str, env: str, steps: int, config: Any) -> str:
