@@ -239,6 +239,26 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
             return self._numpy_chunk(ep, t1, terminated, truncated)
         return self._dict_chunk(ep, t1, terminated, truncated)
 
+    def _episode_header(
+        self, ep: _Episode, terminated: bool, truncated: bool
+    ) -> dict[str, Any]:
+        """MultiAgentEpisode's arguments other than the data, for the chunk of
+        ``ep`` from ``ep.t0`` (a lookback step when it continues a chunk)."""
+        ids = self._agent_ids
+        done = {**dict.fromkeys(ids, True), _ALL: True}
+        return dict(
+            id_=ep.id_,
+            observation_space=self.env.single_observation_space,
+            action_space=self.env.single_action_space,
+            terminateds=dict(done) if terminated else False,
+            truncateds=dict(done) if truncated else False,
+            env_t_started=ep.t0,
+            agent_t_started=dict.fromkeys(ids, ep.t0),
+            len_lookback_buffer=1 if ep.t0 > 0 else 0,
+            agent_module_ids=dict.fromkeys(ids, self._module_id),
+            agent_to_module_mapping_fn=self.config.policy_mapping_fn,
+        )
+
     def _numpy_chunk(
         self, ep: _Episode, t1: int, terminated: bool, truncated: bool
     ) -> MultiAgentEpisode:
@@ -249,19 +269,7 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
         t0 = ep.t0
         lb = 1 if t0 > 0 else 0
         obs_rows, act_rows = slice(t0 - lb, t1 + 1), slice(t0 - lb, t1)
-        done = dict.fromkeys(ids, True)
-        episode = MultiAgentEpisode(
-            id_=ep.id_,
-            observation_space=self.env.single_observation_space,
-            action_space=self.env.single_action_space,
-            terminateds={**done, _ALL: True} if terminated else False,
-            truncateds={**done, _ALL: True} if truncated else False,
-            env_t_started=t0,
-            agent_t_started=dict.fromkeys(ids, t0),
-            len_lookback_buffer=lb,
-            agent_module_ids=dict.fromkeys(ids, self._module_id),
-            agent_to_module_mapping_fn=self.config.policy_mapping_fn,
-        )
+        episode = MultiAgentEpisode(**self._episode_header(ep, terminated, truncated))
         # What RLlib's constructor sets from the per-step data it is given.
         episode.env_t = t1
         agent_t = list(range(t0 - lb, t1 + 1))
@@ -348,24 +356,13 @@ class ArrayEnvRunner(BatchedMetricsEnvRunner):
                     e[Columns.STATE_OUT] = {k: v[s, j] for k, v in ep.h.items()}
                 extra[aid] = e
             extras.append(extra)
-        done = dict.fromkeys(ids, True)
-        mapping = self.config.policy_mapping_fn
         episode = MultiAgentEpisode(
-            id_=ep.id_,
             observations=observations,
-            observation_space=self.env.single_observation_space,
             infos=infos,
             actions=actions,
-            action_space=self.env.single_action_space,
             rewards=rewards,
             extra_model_outputs=extras,
-            terminateds={**done, _ALL: True} if terminated else False,
-            truncateds={**done, _ALL: True} if truncated else False,
-            env_t_started=t0,
-            agent_t_started=dict.fromkeys(ids, t0),
-            len_lookback_buffer=lb,
-            agent_module_ids=dict.fromkeys(ids, self._module_id),
-            agent_to_module_mapping_fn=mapping,
+            **self._episode_header(ep, terminated, truncated),
         )
         return episode.to_numpy() if self.config.episodes_to_numpy else episode
 
