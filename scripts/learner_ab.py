@@ -144,20 +144,34 @@ def table(
         "base / new | numbers identical |",
         "|---|---:|---:|---:|---:|---:|---|",
     ]
+    return _with_rows(
+        lines,
+        results,
+        "s_per_update",
+        ".3f",
+        lambda base, new: base / new,
+        lambda a, b: (
+            a["losses"] == b["losses"]
+            and a["weights_checksum"] == b["weights_checksum"]
+        ),
+    )
+
+
+def _with_rows(lines, results, key, fmt, speedup, same) -> str:
+    """``lines`` and, per algorithm, a row per round and a median row of
+    ``key`` for base and new, ``speedup(base, new)`` and whether ``same(a, b)``."""
     for algo, rounds in results.items():
         for i, (a, b) in enumerate(rounds):
-            same = a["losses"] == b["losses"] and (
-                a["weights_checksum"] == b["weights_checksum"]
-            )
             lines.append(
-                f"| {algo} | {a['env_steps']} | {i} | {a['s_per_update']:.3f} | "
-                f"{b['s_per_update']:.3f} | "
-                f"{a['s_per_update'] / b['s_per_update']:.2f} | "
-                f"{'yes' if same else 'NO'} |"
+                f"| {algo} | {a['env_steps']} | {i} | {a[key]:{fmt}} | "
+                f"{b[key]:{fmt}} | {speedup(a[key], b[key]):.2f} | "
+                f"{'yes' if same(a, b) else 'NO'} |"
             )
-        ma = statistics.median(a["s_per_update"] for a, _ in rounds)
-        mb = statistics.median(b["s_per_update"] for _, b in rounds)
-        lines.append(f"| {algo} | | median | {ma:.3f} | {mb:.3f} | {ma / mb:.2f} | |")
+        ma = statistics.median(a[key] for a, _ in rounds)
+        mb = statistics.median(b[key] for _, b in rounds)
+        lines.append(
+            f"| {algo} | | median | {ma:{fmt}} | {mb:{fmt}} | {speedup(ma, mb):.2f} | |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -181,19 +195,14 @@ def train_table(
         "new / base | numbers identical |",
         "|---|---:|---:|---:|---:|---:|---|",
     ]
-    for algo, rounds in results.items():
-        for i, (a, b) in enumerate(rounds):
-            same = a["numbers"] == b["numbers"]
-            lines.append(
-                f"| {algo} | {a['env_steps']} | {i} | {a['env_steps_per_s']:.0f} | "
-                f"{b['env_steps_per_s']:.0f} | "
-                f"{b['env_steps_per_s'] / a['env_steps_per_s']:.2f} | "
-                f"{'yes' if same else 'NO'} |"
-            )
-        ma = statistics.median(a["env_steps_per_s"] for a, _ in rounds)
-        mb = statistics.median(b["env_steps_per_s"] for _, b in rounds)
-        lines.append(f"| {algo} | | median | {ma:.0f} | {mb:.0f} | {mb / ma:.2f} | |")
-    return "\n".join(lines) + "\n"
+    return _with_rows(
+        lines,
+        results,
+        "env_steps_per_s",
+        ".0f",
+        lambda base, new: new / base,
+        lambda a, b: a["numbers"] == b["numbers"],
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
