@@ -1,4 +1,5 @@
-"""GAE for rMAPPO: RLlib's advantages plus the old critic outputs and active rows."""
+"""MAPPO's advantages: RLlib's GAE plus the old critic outputs and active rows,
+or EPyMARL's n-step returns, with optional reward standardization."""
 
 from __future__ import annotations
 
@@ -22,6 +23,80 @@ from ray.rllib.utils.postprocessing.zero_padding import (
 
 from rsp_rllib import constants as C
 
+#: How the value targets are computed: RLlib's GAE(lambda), or the n-step
+#: returns EPyMARL's MAPPO uses (``ppo_learner.nstep_returns``).
+ESTIMATORS = ("gae", "nstep")
+
+
+def nstep_value_targets(
+    values: np.ndarray,
+    rewards: np.ndarray,
+    terminateds: np.ndarray,
+    truncateds: np.ndarray,
+    gamma: float,
+    n: int,
+) -> np.ndarray:
+    """n-step returns ``sum_{k<m} gamma^k r_{t+k} + gamma^m V(s_{t+m})`` per row.
+
+    The flat layout and flag convention of RLlib's ``compute_value_targets``
+    (``AddOneTsToEpisodesAndTruncate``): episode chunks one after another, each
+    ending in an appended bootstrap step; ``terminateds[t]``: there is no
+    s_{t+1} (the sum stops, no bootstrap); ``truncateds[t]``: step t ends the
+    chunk (the sum stops and bootstraps from V(s_{t+1}), the appended step).
+    ``m`` is ``n`` or the steps left to the chunk's end, whichever is fewer. The
+    appended steps' own rows are meaningless (the loss mask drops them).
+    """
+    rewards = np.asarray(rewards, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    size = rewards.shape[0]
+    last = size - 1
+    stop = np.asarray(terminateds, dtype=bool) | np.asarray(truncateds, dtype=bool)
+    boot_at_stop = ~np.asarray(terminateds, dtype=bool)
+    rows = np.arange(size)
+    targets = np.zeros(size)
+    running = np.ones(size, dtype=bool)  # rows whose sum has not stopped
+    scale = np.ones(size)
+    for k in range(n):
+        i = np.minimum(rows + k, last)
+        targets += np.where(running, scale * rewards[i], 0.0)
+        scale *= gamma
+        ends = running & stop[i]
+        boot = (ends & boot_at_stop[i]) | (running & ~stop[i] & (k == n - 1))
+        targets += np.where(boot, scale * values[np.minimum(i + 1, last)], 0.0)
+        running &= ~stop[i]
+    return targets.astype(np.float32)
+
+
+class RunningMeanStd:
+    """Running mean and variance of a stream of scalars (the parallel update of
+    EPyMARL's ``components.standarize_stream.RunningMeanStd``: count starts at
+    1e-4, mean 0, variance 1)."""
+
+    def __init__(self, mean: float = 0.0, var: float = 1.0, count: float = 1e-4):
+        self.mean, self.var, self.count = float(mean), float(var), float(count)
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64)
+        if x.size == 0:
+            return
+        batch_mean, batch_var, batch_count = x.mean(), x.var(), x.size
+        delta = batch_mean - self.mean
+        total = self.count + batch_count
+        m2 = (
+            self.var * self.count
+            + batch_var * batch_count
+            + delta**2 * self.count * batch_count / total
+        )
+        self.mean = float(self.mean + delta * batch_count / total)
+        self.var = float(m2 / total)
+        self.count = float(total)
+
+    def standardize(self, x: np.ndarray) -> np.ndarray:
+        return (x - self.mean) / np.sqrt(max(self.var, 1e-8))
+
+    def get_state(self) -> list[float]:
+        return [self.mean, self.var, self.count]
+
 
 class MAPPOAdvantages(GeneralAdvantageEstimation):
     """RLlib's ``GeneralAdvantageEstimation`` with what rMAPPO's loss also needs.
@@ -37,9 +112,83 @@ class MAPPOAdvantages(GeneralAdvantageEstimation):
       only, as rMAPPO does (``R_MAPPO.train``: dead agents' advantages are NaN for
       mean and std).
 
+    Options (EPyMARL's MAPPO, ``ppo_learner.py``, where they differ from RLlib's):
+
+    * ``estimator="nstep"``: value targets are ``nstep``-step returns
+      (``nstep_value_targets``) bootstrapped from the critic at sampling time
+      (EPyMARL bootstraps from a soft-updated target critic; there is none here),
+      advantages ``targets - values``;
+    * ``standardize_advantages=False``: the advantages as they are;
+    * ``standardize_rewards=True``: rewards are standardized by a running mean and
+      variance of the valid rows' rewards (per module, updated with each batch
+      before it is used, as EPyMARL); the statistics are this piece's state, so
+      they are checkpointed with the learner.
+
     Modules must provide ``critic_output`` and ``denormalize_values`` (this
     package's actor-critic modules); for others it raises a TypeError.
     """
+
+    def __init__(
+        self,
+        input_observation_space=None,
+        input_action_space=None,
+        *,
+        gamma: float,
+        lambda_: float,
+        estimator: str = "gae",
+        nstep: int = 5,
+        standardize_advantages: bool = True,
+        standardize_rewards: bool = False,
+    ):
+        super().__init__(
+            input_observation_space, input_action_space, gamma=gamma, lambda_=lambda_
+        )
+        if estimator not in ESTIMATORS:
+            raise ValueError(
+                f"advantage estimator must be one of {ESTIMATORS}, got {estimator!r}"
+            )
+        if isinstance(nstep, bool) or not isinstance(nstep, int) or nstep < 1:
+            raise ValueError(f"nstep must be an int >= 1, got {nstep!r}")
+        self.estimator = estimator
+        self.nstep = nstep
+        self.standardize_advantages = bool(standardize_advantages)
+        self.standardize_rewards = bool(standardize_rewards)
+        self._reward_stats: dict[str, RunningMeanStd] = {}
+
+    @override(GeneralAdvantageEstimation)
+    def get_state(self, components=None, *, not_components=None, **kwargs):
+        if not self._reward_stats:
+            return {}
+        return {
+            "reward_stats": {k: v.get_state() for k, v in self._reward_stats.items()}
+        }
+
+    @override(GeneralAdvantageEstimation)
+    def set_state(self, state: dict[str, Any]) -> None:
+        self._reward_stats = {
+            k: RunningMeanStd(*v) for k, v in state.get("reward_stats", {}).items()
+        }
+
+    def _rewards(self, module_id: Any, rewards: np.ndarray, valid: np.ndarray):
+        if not self.standardize_rewards:
+            return rewards
+        stats = self._reward_stats.setdefault(str(module_id), RunningMeanStd())
+        stats.update(rewards[valid])
+        return stats.standardize(rewards).astype(np.float32)
+
+    def _targets(self, values, rewards, terminateds, truncateds) -> np.ndarray:
+        if self.estimator == "nstep":
+            return nstep_value_targets(
+                values, rewards, terminateds, truncateds, self.gamma, self.nstep
+            )
+        return compute_value_targets(
+            values=values,
+            rewards=rewards,
+            terminateds=terminateds,
+            truncateds=truncateds,
+            gamma=self.gamma,
+            lambda_=self.lambda_,
+        )
 
     @override(GeneralAdvantageEstimation)
     def __call__(self, *, rl_module, episodes, batch, **kwargs) -> Any:
@@ -70,22 +219,23 @@ class MAPPOAdvantages(GeneralAdvantageEstimation):
                     lens, convert_to_numpy(module_batch[column])
                 )
 
-            targets = compute_value_targets(
-                values=values,
-                rewards=flat(Columns.REWARDS),
-                terminateds=flat(Columns.TERMINATEDS),
-                truncateds=flat(Columns.TRUNCATEDS),
-                gamma=self.gamma,
-                lambda_=self.lambda_,
+            valid = flat(Columns.LOSS_MASK).astype(bool)
+            rewards = self._rewards(module_id, flat(Columns.REWARDS), valid)
+            targets = self._targets(
+                values,
+                rewards,
+                flat(Columns.TERMINATEDS),
+                flat(Columns.TRUNCATEDS),
             )
             advantages = targets - values
-            # The statistics: valid rows (not the bootstrap step RLlib appends to
-            # each episode chunk), of alive agents where the batch says so.
-            rows = flat(Columns.LOSS_MASK).astype(bool)
-            if C.ACTIVE in module_batch:
-                rows &= flat(C.ACTIVE).astype(bool)
-            rows = advantages[rows] if rows.any() else advantages
-            advantages = (advantages - rows.mean()) / max(1e-4, rows.std())
+            if self.standardize_advantages:
+                # The statistics: valid rows (not the bootstrap step RLlib appends
+                # to each episode chunk), of alive agents where the batch says so.
+                rows = valid.copy()
+                if C.ACTIVE in module_batch:
+                    rows &= flat(C.ACTIVE).astype(bool)
+                rows = advantages[rows] if rows.any() else advantages
+                advantages = (advantages - rows.mean()) / max(1e-4, rows.std())
             out = {
                 Postprocessing.ADVANTAGES: advantages,
                 Postprocessing.VALUE_TARGETS: targets,

@@ -27,6 +27,7 @@ from rsp_rllib.algorithms.checks import (
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
 from rsp_rllib.algorithms.wiring import LearnerFactory, prepend_pieces
 from rsp_rllib.callbacks import RSPMetricsCallback
+from rsp_rllib.connectors.mappo_advantages import ESTIMATORS
 from rsp_rllib.connectors.time_dim import use_fast_time_dim
 from rsp_rllib.env_runners import ArrayEnvRunner
 from rsp_rllib.rl_modules import (
@@ -96,6 +97,11 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         self.value_clip: float | None = None
         self.huber_delta = 10.0
         self.death_masking = False
+        # Advantages (EPyMARL's MAPPO's choices through .advantages(...)).
+        self.advantage_estimator = "gae"
+        self.advantage_nstep = 5
+        self.standardize_advantages = True
+        self.standardize_rewards = False
 
     def _needs_state(self) -> bool:
         return self.centralized_critic
@@ -202,6 +208,55 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             self.huber_delta = float(huber_delta)
         return self
 
+    def advantages(
+        self,
+        *,
+        estimator: str = NotProvided,
+        nstep: int = NotProvided,
+        standardize: bool = NotProvided,
+        standardize_rewards: bool = NotProvided,
+    ) -> MAPPOConfig:
+        """How advantages and value targets are computed
+        (``rsp_rllib.connectors.MAPPOAdvantages``).
+
+        Args:
+            estimator: "gae" (RLlib's GAE with ``lambda_``) or "nstep" (``nstep``-step
+                returns, as EPyMARL's MAPPO, bootstrapped from the critic at
+                sampling time).
+            nstep: Steps of the "nstep" returns (EPyMARL: 5).
+            standardize: Standardize the advantages per batch (RLlib, rMAPPO) or
+                use them as they are (EPyMARL).
+            standardize_rewards: Standardize rewards by a running mean and
+                variance before the targets are computed (EPyMARL's default).
+
+        Any setting other than the defaults (gae, standardized advantages, raw
+        rewards) makes the learner use ``MAPPOAdvantages`` in place of RLlib's
+        GAE piece; the same fields can be set with ``--set``.
+        """
+        if estimator is not NotProvided:
+            self.advantage_estimator = estimator
+        if nstep is not NotProvided:
+            self.advantage_nstep = nstep
+        if standardize is not NotProvided:
+            self.standardize_advantages = bool(standardize)
+        if standardize_rewards is not NotProvided:
+            self.standardize_rewards = bool(standardize_rewards)
+        self._check_advantages()
+        return self
+
+    def _check_advantages(self) -> None:
+        if self.advantage_estimator not in ESTIMATORS:
+            raise ValueError(
+                f"advantage_estimator must be one of {ESTIMATORS}, got "
+                f"{self.advantage_estimator!r}"
+            )
+        check_int("advantage_nstep", self.advantage_nstep, 1)
+        for name in ("standardize_advantages", "standardize_rewards"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"{name} must be True or False, got {getattr(self, name)!r}"
+                )
+
     def death_mask(self, enabled: bool = True) -> MAPPOConfig:
         """rMAPPO's death masking: a dead agent's steps (its ``alive`` info False,
         as SMAX reports) count in neither the policy, value and entropy terms nor
@@ -255,6 +310,7 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
             )
         check_positive("clip_param", self.clip_param)
         check_non_negative("vf_loss_coeff", self.vf_loss_coeff)
+        self._check_advantages()
         if self.sharing_mode not in SHARING_MODES:
             raise ValueError(
                 f"sharing mode must be one of {SHARING_MODES}, got "
@@ -329,6 +385,27 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
         """Whether the learner runs rMAPPO's value loss / death masking (and
         ``MAPPOAdvantages`` instead of RLlib's GAE piece)."""
         return bool(self.death_masking or self.value_loss != "mse" or self.value_clip)
+
+    @property
+    def uses_mappo_advantages(self) -> bool:
+        """Whether the learner computes advantages with ``MAPPOAdvantages`` (the
+        rMAPPO loss needs it; so do the non-default ``.advantages(...)``)."""
+        return self.uses_rmappo_loss or (
+            self.advantage_estimator != "gae"
+            or not self.standardize_advantages
+            or self.standardize_rewards
+        )
+
+    def mappo_advantages_kwargs(self) -> dict[str, Any]:
+        """``MAPPOAdvantages``'s arguments from this config."""
+        return {
+            "gamma": self.gamma,
+            "lambda_": self.lambda_,
+            "estimator": self.advantage_estimator,
+            "nstep": self.advantage_nstep,
+            "standardize_advantages": self.standardize_advantages,
+            "standardize_rewards": self.standardize_rewards,
+        }
 
 
 class MAPPO(PPO):

@@ -108,14 +108,15 @@ class RSPPPOTorchLearner(PPOTorchLearner):
     def build(self) -> None:
         super().build()
         pipeline = learner_connector(self)
-        if getattr(self.config, "uses_rmappo_loss", False) and pipeline is not None:
+        if getattr(self.config, "uses_mappo_advantages", False) and (
+            pipeline is not None
+        ):
             # rMAPPO's loss needs the critic's outputs at sampling time, and its
-            # advantage statistics leave dead agents out: PPOLearner.build() just
+            # advantage statistics leave dead agents out; EPyMARL's advantages
+            # are other options of the same piece. PPOLearner.build() just
             # appended RLlib's GAE piece; this one computes the same and more.
             pipeline.remove(GeneralAdvantageEstimation)
-            pipeline.append(
-                MAPPOAdvantages(gamma=self.config.gamma, lambda_=self.config.lambda_)
-            )
+            pipeline.append(MAPPOAdvantages(**self.config.mappo_advantages_kwargs()))
         # The learner owns RSP's preference target (one core, rsp_core): its
         # learner-connector piece computes the target with it.
         core = rsp_core.preference_target_from_config(self.config)
