@@ -46,7 +46,7 @@ def ref_nstep(values, rewards, terminateds, truncateds, gamma, n):
 def _chunks(rng, lengths, terminal):
     """Flat episode chunks, each with RLlib's appended bootstrap step."""
     rewards, values, term, trunc, mask = [], [], [], [], []
-    for length, done in zip(lengths, terminal):
+    for length, done in zip(lengths, terminal, strict=True):
         rewards += list(rng.normal(size=length)) + [0.0]
         values += list(rng.normal(size=length + 1))
         term += [False] * (length - 1) + [done, False]
