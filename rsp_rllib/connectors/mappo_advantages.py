@@ -22,6 +22,7 @@ from ray.rllib.utils.postprocessing.zero_padding import (
 )
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms.running_stats import RunningMeanStd
 
 #: How the value targets are computed: RLlib's GAE(lambda), or the n-step
 #: returns EPyMARL's MAPPO uses (``ppo_learner.nstep_returns``).
@@ -65,37 +66,6 @@ def nstep_value_targets(
         targets += np.where(boot, scale * values[np.minimum(i + 1, last)], 0.0)
         running &= ~stop[i]
     return targets.astype(np.float32)
-
-
-class RunningMeanStd:
-    """Running mean and variance of a stream of scalars (the parallel update of
-    EPyMARL's ``components.standarize_stream.RunningMeanStd``: count starts at
-    1e-4, mean 0, variance 1)."""
-
-    def __init__(self, mean: float = 0.0, var: float = 1.0, count: float = 1e-4):
-        self.mean, self.var, self.count = float(mean), float(var), float(count)
-
-    def update(self, x: np.ndarray) -> None:
-        x = np.asarray(x, dtype=np.float64)
-        if x.size == 0:
-            return
-        batch_mean, batch_var, batch_count = x.mean(), x.var(), x.size
-        delta = batch_mean - self.mean
-        total = self.count + batch_count
-        m2 = (
-            self.var * self.count
-            + batch_var * batch_count
-            + delta**2 * self.count * batch_count / total
-        )
-        self.mean = float(self.mean + delta * batch_count / total)
-        self.var = float(m2 / total)
-        self.count = float(total)
-
-    def standardize(self, x: np.ndarray) -> np.ndarray:
-        return (x - self.mean) / np.sqrt(max(self.var, 1e-8))
-
-    def get_state(self) -> list[float]:
-        return [self.mean, self.var, self.count]
 
 
 class MAPPOAdvantages(GeneralAdvantageEstimation):

@@ -13,11 +13,9 @@ from ray.rllib.evaluation.postprocessing import Postprocessing
 from rsp_rllib import MAPPOConfig
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.mappo.mappo_learner import LEARNER_CONNECTOR_STATE_KEY
+from rsp_rllib.algorithms.running_stats import RunningMeanStd
 from rsp_rllib.connectors import MAPPOAdvantages
-from rsp_rllib.connectors.mappo_advantages import (
-    RunningMeanStd,
-    nstep_value_targets,
-)
+from rsp_rllib.connectors.mappo_advantages import nstep_value_targets
 from rsp_rllib.experiments.train import apply_overrides
 
 

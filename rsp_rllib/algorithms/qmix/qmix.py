@@ -57,6 +57,7 @@ from rsp_rllib.algorithms.checks import (
     check_range,
 )
 from rsp_rllib.algorithms.marl_config import MARLConfigMixin
+from rsp_rllib.algorithms.qmix import replay as R
 from rsp_rllib.algorithms.qmix.env_runner import QMIXEnvRunner
 from rsp_rllib.algorithms.qmix.qmix_learner import build_train_batch
 from rsp_rllib.algorithms.qmix.replay import (
@@ -64,6 +65,7 @@ from rsp_rllib.algorithms.qmix.replay import (
     EpisodeReplayBuffer,
     JointEpisode,
 )
+from rsp_rllib.algorithms.running_stats import RunningMeanStd
 from rsp_rllib.algorithms.torch_threads import (
     check_learner_threads,
     default_learner_threads,
@@ -163,6 +165,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         self.target_update_interval = 200
         self.team_reward = "mean"
         self.reward_scale = 1.0
+        self.standardize_rewards = False
         self.time_limit_terminal = False
         self.obs_last_action = True
         self.checkpoint_replay = True
@@ -200,6 +203,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
         target_update_interval: int = NotProvided,
         team_reward: str = NotProvided,
         reward_scale: float = NotProvided,
+        standardize_rewards: bool = NotProvided,
         time_limit_terminal: bool = NotProvided,
         obs_last_action: bool = NotProvided,
         checkpoint_replay: bool = NotProvided,
@@ -236,6 +240,11 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 reported returns stay the env's); pymarl's SMAC setting scales a
                 battle's reward to at most 20 and JaxMARL's Q-learning baselines
                 multiply SMAX's by ``REW_SCALE``. Default 1.0.
+            standardize_rewards: Standardize the team rewards in the TD targets by
+                a running mean and variance, updated with each train batch's
+                valid steps before it is used (EPyMARL's QMIX default,
+                ``standardise_rewards``; checkpointed). Default False; not with a
+                ``reward_scale`` other than 1.
             time_limit_terminal: Treat an episode cut by the env's time limit
                 (truncated) as terminal: no bootstrap from its last state. Default
                 False (bootstrap, as pymarl / EPyMARL). For tasks whose observation
@@ -274,6 +283,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             "target_update_interval": target_update_interval,
             "team_reward": team_reward,
             "reward_scale": reward_scale,
+            "standardize_rewards": standardize_rewards,
             "time_limit_terminal": time_limit_terminal,
             "obs_last_action": obs_last_action,
             "checkpoint_replay": checkpoint_replay,
@@ -356,6 +366,16 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 f"{self.time_limit_terminal!r}"
             )
         check_positive("reward_scale", self.reward_scale)
+        if not isinstance(self.standardize_rewards, bool):
+            raise ValueError(
+                "standardize_rewards must be True or False, got "
+                f"{self.standardize_rewards!r}"
+            )
+        if self.standardize_rewards and self.reward_scale != 1.0:
+            raise ValueError(
+                f"standardize_rewards=True and reward_scale={self.reward_scale}: "
+                "standardized rewards have no scale to set; use one of the two"
+            )
         if self.team_reward not in TEAM_REWARDS:
             raise ValueError(
                 f"team_reward must be one of {TEAM_REWARDS}, got {self.team_reward!r}"
@@ -501,6 +521,8 @@ class QMIX(Algorithm):
         )
         self._agent_ids = self.config.get_agent_ids()
         self._updates_owed = 0.0
+        #: Running reward statistics (``standardize_rewards``), else None.
+        self._reward_stats = RunningMeanStd() if config.standardize_rewards else None
         # Remote env runners with a sample request in flight (sample_ahead).
         self._sampling: set[int] = set()
 
@@ -608,7 +630,7 @@ class QMIX(Algorithm):
         config = self.config
         with self.metrics.log_time((TIMERS, REPLAY_BUFFER_SAMPLE_TIMER)):
             batch = build_train_batch(
-                self.replay.sample(config.train_batch_episodes),
+                self._standardized(self.replay.sample(config.train_batch_episodes)),
                 time_limit_terminal=config.time_limit_terminal,
                 reward_scale=config.reward_scale,
             )
@@ -617,6 +639,17 @@ class QMIX(Algorithm):
                 batch=batch, timesteps=timesteps
             )
         self.metrics.aggregate(learner_results, key=LEARNER_RESULTS)
+
+    def _standardized(self, sample: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The sample with its rewards standardized (``standardize_rewards``:
+        the running statistics first take in its valid steps, as EPyMARL's
+        ``QLearner.train``); padded steps stay 0."""
+        if self._reward_stats is None:
+            return sample
+        filled = sample[R.FILLED].astype(bool)
+        self._reward_stats.update(sample[R.REWARD][filled])
+        rewards = self._reward_stats.standardize(sample[R.REWARD]) * filled
+        return {**sample, R.REWARD: rewards.astype(np.float32)}
 
     @override(Algorithm)
     def get_state(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
@@ -637,6 +670,8 @@ class QMIX(Algorithm):
         }
         if self.config.checkpoint_replay:
             own["replay"] = self.replay.get_state()
+        if self._reward_stats is not None:
+            own["reward_stats"] = self._reward_stats.get_state()
         state["qmix"] = own
         return state
 
@@ -649,6 +684,8 @@ class QMIX(Algorithm):
             if "replay" in own:
                 self.replay.set_state(own["replay"])
             self.replay.num_added = int(own["episodes_added"])
+            if self._reward_stats is not None and "reward_stats" in own:
+                self._reward_stats = RunningMeanStd(*own["reward_stats"])
 
 
 def _check_mixer(mixer: Any) -> None:

@@ -74,6 +74,11 @@ def test_mixer_must_be_a_mixer_class():
         ({"reward_scale": 0}, "reward_scale must be a finite number > 0, got 0"),
         ({"reward_scale": float("inf")}, "reward_scale must be a finite number > 0"),
         ({"time_limit_terminal": "yes"}, "time_limit_terminal must be True or False"),
+        ({"standardize_rewards": 1}, "standardize_rewards must be True or False"),
+        (
+            {"standardize_rewards": True, "reward_scale": 10.0},
+            "standardize_rewards=True and reward_scale=10.0",
+        ),
         (
             {"agent_trunk": "lstm"},
             r"agent_trunk must be one of \('gru', 'mlp'\), got 'lstm'",
@@ -381,6 +386,47 @@ def test_checkpoint_round_trip(ray_start, tmp_path):
                 v, state_before[C.SHARED_MODULE_ID][k], rtol=0, atol=0
             )
         restored.train()  # Training continues from the checkpoint.
+    finally:
+        restored.stop()
+
+
+def test_standardized_rewards_are_used_and_checkpointed(ray_start, tmp_path):
+    """The train batch's rewards are the sample's standardized by running
+    statistics that took in its valid steps; the statistics come back from a
+    checkpoint."""
+    from rsp_rllib.algorithms.qmix import replay as R
+
+    config = small(QMIXConfig().task(MASKED).training(standardize_rewards=True))
+    algo = build(config)
+    try:
+        algo.train()
+        stats = algo._reward_stats
+        assert stats.count > 1
+        sample = algo.replay.sample(8)
+        filled = sample[R.FILLED].astype(bool)
+        before = (stats.mean, stats.var, stats.count)
+        out = algo._standardized(sample)
+        rewards = sample[R.REWARD][filled].astype(np.float64)
+        count = before[2] + rewards.size
+        mean = before[0] + (rewards.mean() - before[0]) * rewards.size / count
+        assert stats.count == pytest.approx(count)
+        assert stats.mean == pytest.approx(mean)
+        np.testing.assert_allclose(
+            out[R.REWARD][filled],
+            (rewards - stats.mean) / np.sqrt(stats.var),
+            rtol=1e-5,
+            atol=1e-6,
+        )
+        assert np.all(out[R.REWARD][~filled] == 0)
+        saved = stats.get_state()
+        algo.save_to_path(str(tmp_path))
+    finally:
+        algo.stop()
+    restored = build(config)
+    try:
+        assert restored._reward_stats.get_state() != saved
+        restored.restore_from_path(str(tmp_path))
+        assert restored._reward_stats.get_state() == saved
     finally:
         restored.stop()
 
