@@ -119,6 +119,37 @@ def test_qmix_on_smax_makes_pymarl2s_smac_update_cadence_and_reward_scale():
     )
 
 
+def test_feed_forward_mappo_on_mpe_standardizes_rewards():
+    """MPE's feed-forward MAPPO variants standardize rewards (the evidence:
+    results/bench/epymarl_jax_tuning/); rMAPPO, other families and --set keep
+    theirs, and the learner then computes advantages with MAPPOAdvantages."""
+    from rsp_rllib.experiments.train import REWARD_STANDARDIZED_MAPPO_FAMILIES
+
+    assert REWARD_STANDARDIZED_MAPPO_FAMILIES == ("mpe",)
+    for algo in ("mappo", "mappo-rsp", "mappo-rsp-nogate"):
+        for env in ("mpe/simple_spread", "mpe/simple_spread_jax"):
+            mpe = build_config(algo=algo, env=env, seed=0)
+            assert mpe.standardize_rewards and mpe.uses_mappo_advantages, algo
+            assert mpe.advantage_estimator == "gae" and mpe.standardize_advantages
+        gru = build_config(
+            algo=algo,
+            env="mpe/simple_spread",
+            seed=0,
+            options=TrialOptions(trunk="gru"),
+        )
+        assert gru.is_recurrent and not gru.standardize_rewards, algo
+        assert not build_config(algo=algo, env=TASK, seed=0).standardize_rewards
+    kept = build_config(
+        algo="mappo",
+        env="mpe/simple_spread",
+        seed=0,
+        options=TrialOptions(overrides={"standardize_rewards": False}),
+    )
+    assert not kept.standardize_rewards and not kept.uses_mappo_advantages
+    qmix = build_config(algo="qmix", env="mpe/simple_spread", seed=0)
+    assert not qmix.standardize_rewards
+
+
 def test_the_evaluation_interval_follows_an_overridden_train_batch():
     """--set train_batch_size_per_learner=500 makes 500-step iterations: a greedy
     evaluation every 25k env steps is every 50 of them, not every 12 (the interval

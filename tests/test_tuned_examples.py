@@ -34,10 +34,22 @@ def test_tuned_example_config_validates(path):
 
     cli = get_algorithm(_registry_name(mod.config)).build(None)
     family_defaults(cli, mod.config.task_name)
-    for field in ("trunk", "critic_trunk", "value_loss", "death_masking"):
+    for field in (
+        "trunk",
+        "critic_trunk",
+        "value_loss",
+        "death_masking",
+        "advantage_estimator",
+        "standardize_advantages",
+    ):
         if hasattr(cli, field):
             assert getattr(mod.config, field) == getattr(cli, field), (path, field)
-    for field in ("episodes_per_update", "reward_scale", "time_limit_terminal"):
+    for field in (
+        "episodes_per_update",
+        "reward_scale",
+        "time_limit_terminal",
+        "standardize_rewards",
+    ):
         if hasattr(cli, field):
             assert getattr(mod.config, field) == getattr(cli, field), (path, field)
     if mod.config.rsp_options is not None:

@@ -145,6 +145,15 @@ SMAC_REWARD_SCALE = 10.0
 #: 200k, with the 100k default it fell by 150k; with the limit terminal neither;
 #: evidence: results/bench/epymarl/, results/qmix/time_limit_terminal_mpe.md).
 QMIX_TIME_LIMIT_TERMINAL_FAMILIES = ("smax", "grf", "mpe")
+#: [decision] Task families whose feed-forward MAPPO runs (RSP or not) standardize
+#: rewards by running statistics before the advantages
+#: (``MAPPOConfig.advantages(standardize_rewards=True)``, EPyMARL's MAPPO default).
+#: MPE: simple_spread's rewards are all negative distance penalties, and
+#: bootstrapping through the 25-step limit from a value that sees no time carries
+#: their mean along; standardized, MAPPO learned more per env step over 3 seeds,
+#: early and late (evidence: results/bench/epymarl_jax_tuning/, ``jax-rewstd``).
+#: rMAPPO (SMAX, GRF) keeps the env's rewards, as Yu et al.'s MAPPO does.
+REWARD_STANDARDIZED_MAPPO_FAMILIES = ("mpe",)
 
 
 def family_defaults(config: Any, env: str, trunk: str | None = None) -> None:
@@ -152,11 +161,15 @@ def family_defaults(config: Any, env: str, trunk: str | None = None) -> None:
     rMAPPO for MAPPO variants whose ``trunk`` is "gru" (None: by
     :func:`default_mappo_trunk`), pymarl2's SMAC update cadence and SMAC's reward
     scale for QMIX variants on ``SMAC_CADENCE_FAMILIES``, a terminal time limit
-    for them on ``QMIX_TIME_LIMIT_TERMINAL_FAMILIES``. The tuned examples of those
-    families set the same by hand."""
-    if hasattr(config, "recurrent") and (trunk or default_mappo_trunk(env)) == "gru":
-        config.recurrent()
+    for them on ``QMIX_TIME_LIMIT_TERMINAL_FAMILIES``, standardized rewards for
+    feed-forward MAPPO variants on ``REWARD_STANDARDIZED_MAPPO_FAMILIES``. The tuned
+    examples of those families set the same by hand."""
     family = env.split("/", 1)[0]
+    if hasattr(config, "recurrent"):
+        if (trunk or default_mappo_trunk(env)) == "gru":
+            config.recurrent()
+        elif family in REWARD_STANDARDIZED_MAPPO_FAMILIES:
+            config.advantages(standardize_rewards=True)
     qmix = hasattr(config, "episodes_per_update")
     if qmix and family in SMAC_CADENCE_FAMILIES:
         config.training(

@@ -13,7 +13,12 @@ Results: results/bench/mpe.md (learning over seeds),
 from rsp_rllib import MAPPOConfig
 from rsp_rllib.experiments.tuned import run_tuned_example
 
-config = MAPPOConfig().task("mpe/simple_spread").sharing("shared", agent_id_onehot=True)
+config = (
+    MAPPOConfig()
+    .task("mpe/simple_spread")
+    .sharing("shared", agent_id_onehot=True)
+    .advantages(standardize_rewards=True)
+)
 
 stop = {"num_env_steps_sampled_lifetime": 300000}
 success = None
