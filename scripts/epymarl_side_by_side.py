@@ -2,7 +2,7 @@
 
 Usage:
     python scripts/epymarl_side_by_side.py --epymarl CHECKOUT --epymarl-python PY \\
-        [--algos qmix mappo] [--seeds 3] [--first-seed 1] \\
+        [--algos qmix mappo] [--seeds 3] [--first-seed 1] [--seed-stride 1] \\
         [--steps qmix=200000 mappo=500000] [--eval-every 25000] \\
         [--tag NAME --set KEY=VALUE ...] [--sides epymarl ours]
         [--out results/bench/epymarl] [--table-only]
@@ -30,6 +30,14 @@ skipped when that file exists, so the bench resumes after an interruption.
 its own name (EPyMARL's runs are shared); ``--tag NAME --task
 mpe/simple_spread_jax`` runs it on the same task stepped by JaxMARL. Writes
 ``OUT/side_by_side.md`` / ``.csv`` (mean +- std over seeds) and ``OUT/curves.png``.
+
+Seeds are ``--first-seed + k * --seed-stride`` for ``k < --seeds``. This project
+seeds env ``i`` of a runner with ``seed + i`` (RLlib's rule, which its vectorized
+envs follow), so runs whose seeds differ by less than the envs per runner (16 for
+MAPPO, 8 for QMIX) share most of their envs' random streams: on simple_spread, whose
+episodes all last 25 steps, seeds 1 and 2 start 15 of their 16 envs' episodes from
+the same positions, in training and in evaluation. ``--seed-stride 16`` gives runs
+that share none.
 """
 
 from __future__ import annotations
@@ -161,7 +169,9 @@ def _run_name(side: str, algo: str, seed: int, tag: str | None) -> str:
 def run_all(args) -> None:
     runs = Path(args.out) / RECORDS
     runs.mkdir(parents=True, exist_ok=True)
-    for k, seed in enumerate(range(args.first_seed, args.first_seed + args.seeds)):
+    stride = getattr(args, "seed_stride", 1)
+    seeds = [args.first_seed + k * stride for k in range(args.seeds)]
+    for k, seed in enumerate(seeds):
         for algo in args.algos:
             sides = ("epymarl", "ours") if k % 2 == 0 else ("ours", "epymarl")
             for side in (s for s in sides if s in args.sides):
@@ -304,6 +314,12 @@ def main(argv: list[str]) -> int:
                    choices=list(DEFAULT_STEPS))  # fmt: skip
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--first-seed", type=int, default=1)
+    p.add_argument(
+        "--seed-stride",
+        type=int,
+        default=1,
+        help="seeds first-seed + k * stride (16: runs share no env random stream)",
+    )
     p.add_argument("--steps", nargs="*", default=[], metavar="ALGO=N")
     p.add_argument("--eval-every", type=int, default=25_000)
     p.add_argument("--tag", help="name of this project's runs with --set")
@@ -334,6 +350,11 @@ def main(argv: list[str]) -> int:
         p.error(
             "--set and --task need --tag NAME (their runs are kept apart from the "
             "defaults')"
+        )
+    if args.seed_stride < 1 or args.seeds < 1:
+        p.error(
+            f"--seeds {args.seeds} and --seed-stride {args.seed_stride}: both must "
+            "be >= 1"
         )
     out = Path(args.out)
     if not args.table_only:

@@ -82,6 +82,27 @@ def test_sides_runs_only_the_named_side_and_skips_finished_runs(
     ]
 
 
+def test_seed_stride_spaces_the_seeds(sbs, tmp_path, monkeypatch):
+    import argparse
+
+    done = []
+    monkeypatch.setattr(
+        sbs, "_one", lambda args, side, algo, seed, steps, path: done.append(seed)
+    )
+    args = argparse.Namespace(
+        out=str(tmp_path), first_seed=1, seeds=3, seed_stride=16, algos=["mappo"],
+        tag=None, steps={"mappo": 50_000}, sides=["ours"],
+    )  # fmt: skip
+    sbs.run_all(args)
+    assert done == [1, 17, 33]
+
+
+def test_a_bad_seed_stride_is_named(sbs, capsys):
+    with pytest.raises(SystemExit):
+        sbs.main(["--table-only", "--seed-stride", "0"])
+    assert "--seeds 3 and --seed-stride 0: both must be >= 1" in capsys.readouterr().err
+
+
 def test_the_jax_task_needs_a_tag(sbs, capsys):
     with pytest.raises(SystemExit):
         sbs.main(
