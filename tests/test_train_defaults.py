@@ -146,8 +146,26 @@ def test_feed_forward_mappo_on_mpe_standardizes_rewards():
         options=TrialOptions(overrides={"standardize_rewards": False}),
     )
     assert not kept.standardize_rewards and not kept.uses_mappo_advantages
-    qmix = build_config(algo="qmix", env="mpe/simple_spread", seed=0)
-    assert not qmix.standardize_rewards
+
+
+def test_qmix_on_mpe_standardizes_rewards():
+    from rsp_rllib.experiments.train import REWARD_STANDARDIZED_QMIX_FAMILIES
+
+    assert REWARD_STANDARDIZED_QMIX_FAMILIES == ("mpe",)
+    for algo in ("qmix", "qmix-rsp", "vdn"):
+        mpe = build_config(algo=algo, env="mpe/simple_spread_jax", seed=0)
+        assert mpe.standardize_rewards and mpe.reward_scale == 1.0, algo
+        mpe.validate()
+        smax = build_config(algo=algo, env="smax/3m", seed=0)
+        assert not smax.standardize_rewards, algo
+        assert not build_config(algo=algo, env=TASK, seed=0).standardize_rewards
+    kept = build_config(
+        algo="qmix",
+        env="mpe/simple_spread",
+        seed=0,
+        options=TrialOptions(overrides={"standardize_rewards": False}),
+    )
+    assert not kept.standardize_rewards
 
 
 def test_the_evaluation_interval_follows_an_overridden_train_batch():

@@ -154,6 +154,13 @@ QMIX_TIME_LIMIT_TERMINAL_FAMILIES = ("smax", "grf", "mpe")
 #: early and late (evidence: results/bench/epymarl_jax_tuning/, ``jax-rewstd``).
 #: rMAPPO (SMAX, GRF) keeps the env's rewards, as Yu et al.'s MAPPO does.
 REWARD_STANDARDIZED_MAPPO_FAMILIES = ("mpe",)
+#: [decision] Task families whose QMIX runs (RSP or not) standardize the team
+#: reward in their TD targets by running statistics
+#: (``QMIXConfig.training(standardize_rewards=True)``, EPyMARL's QMIX default).
+#: MPE: with EPyMARL's epsilon anneal QMIX learned more per env step, most of all
+#: early (evidence: results/bench/epymarl_jax_tuning/, ``jax-eps50k-rewstd``).
+#: SMAX keeps its reward scale (``SMAC_REWARD_SCALE``), GRF the env's rewards.
+REWARD_STANDARDIZED_QMIX_FAMILIES = ("mpe",)
 
 
 def family_defaults(config: Any, env: str, trunk: str | None = None) -> None:
@@ -162,7 +169,8 @@ def family_defaults(config: Any, env: str, trunk: str | None = None) -> None:
     :func:`default_mappo_trunk`), pymarl2's SMAC update cadence and SMAC's reward
     scale for QMIX variants on ``SMAC_CADENCE_FAMILIES``, a terminal time limit
     for them on ``QMIX_TIME_LIMIT_TERMINAL_FAMILIES``, standardized rewards for
-    feed-forward MAPPO variants on ``REWARD_STANDARDIZED_MAPPO_FAMILIES``. The tuned
+    feed-forward MAPPO variants on ``REWARD_STANDARDIZED_MAPPO_FAMILIES`` and for
+    QMIX variants on ``REWARD_STANDARDIZED_QMIX_FAMILIES``. The tuned
     examples of those families set the same by hand."""
     family = env.split("/", 1)[0]
     if hasattr(config, "recurrent"):
@@ -178,6 +186,8 @@ def family_defaults(config: Any, env: str, trunk: str | None = None) -> None:
         )
     if qmix and family in QMIX_TIME_LIMIT_TERMINAL_FAMILIES:
         config.training(time_limit_terminal=True)
+    if qmix and family in REWARD_STANDARDIZED_QMIX_FAMILIES:
+        config.training(standardize_rewards=True)
 
 
 def default_mappo_trunk(env: str) -> str:
