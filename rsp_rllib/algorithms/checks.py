@@ -1,5 +1,5 @@
-"""Checks of numeric settings shared by the configs' ``validate()``: each raises a
-ValueError that names the setting, the value and what was expected."""
+"""Checks of numeric and boolean settings shared by the configs' ``validate()``:
+each raises a ValueError that names the setting, the value and what was expected."""
 
 from __future__ import annotations
 
@@ -41,6 +41,12 @@ def check_int(name: str, value: Any, minimum: int) -> None:
         and value >= minimum
     ):
         raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+
+
+def check_bool(name: str, value: Any) -> None:
+    """True or False (not 0 / 1 or a string)."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
 
 
 def check_positive_or_schedule(name: str, value: Any) -> None:

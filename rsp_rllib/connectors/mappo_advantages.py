@@ -22,6 +22,7 @@ from ray.rllib.utils.postprocessing.zero_padding import (
 )
 
 from rsp_rllib import constants as C
+from rsp_rllib.algorithms.checks import check_int
 from rsp_rllib.algorithms.running_stats import RunningMeanStd
 
 #: How the value targets are computed: RLlib's GAE(lambda), or the n-step
@@ -117,8 +118,7 @@ class MAPPOAdvantages(GeneralAdvantageEstimation):
             raise ValueError(
                 f"advantage estimator must be one of {ESTIMATORS}, got {estimator!r}"
             )
-        if isinstance(nstep, bool) or not isinstance(nstep, int) or nstep < 1:
-            raise ValueError(f"nstep must be an int >= 1, got {nstep!r}")
+        check_int("nstep", nstep, 1)
         self.estimator = estimator
         self.nstep = nstep
         self.standardize_advantages = bool(standardize_advantages)

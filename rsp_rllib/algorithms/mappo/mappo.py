@@ -18,6 +18,7 @@ from ray.rllib.utils.annotations import override
 
 from rsp_rllib.algorithms.allocator import tune_process
 from rsp_rllib.algorithms.checks import (
+    check_bool,
     check_int,
     check_non_negative,
     check_positive,
@@ -251,11 +252,8 @@ class MAPPOConfig(MARLConfigMixin, PPOConfig):
                 f"{self.advantage_estimator!r}"
             )
         check_int("advantage_nstep", self.advantage_nstep, 1)
-        for name in ("standardize_advantages", "standardize_rewards"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(
-                    f"{name} must be True or False, got {getattr(self, name)!r}"
-                )
+        check_bool("standardize_advantages", self.standardize_advantages)
+        check_bool("standardize_rewards", self.standardize_rewards)
 
     def death_mask(self, enabled: bool = True) -> MAPPOConfig:
         """rMAPPO's death masking: a dead agent's steps (its ``alive`` info False,

@@ -51,6 +51,7 @@ from ray.rllib.utils.metrics import (
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.allocator import tune_malloc, tune_process
 from rsp_rllib.algorithms.checks import (
+    check_bool,
     check_int,
     check_positive,
     check_positive_or_schedule,
@@ -356,21 +357,10 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 f"replay buffer's capacity replay_capacity={self.replay_capacity}"
             )
         check_positive("episodes_per_update", self.episodes_per_update)
-        if not isinstance(self.obs_last_action, bool):
-            raise ValueError(
-                f"obs_last_action must be True or False, got {self.obs_last_action!r}"
-            )
-        if not isinstance(self.time_limit_terminal, bool):
-            raise ValueError(
-                "time_limit_terminal must be True or False, got "
-                f"{self.time_limit_terminal!r}"
-            )
+        check_bool("obs_last_action", self.obs_last_action)
+        check_bool("time_limit_terminal", self.time_limit_terminal)
         check_positive("reward_scale", self.reward_scale)
-        if not isinstance(self.standardize_rewards, bool):
-            raise ValueError(
-                "standardize_rewards must be True or False, got "
-                f"{self.standardize_rewards!r}"
-            )
+        check_bool("standardize_rewards", self.standardize_rewards)
         if self.standardize_rewards and self.reward_scale != 1.0:
             raise ValueError(
                 f"standardize_rewards=True and reward_scale={self.reward_scale}: "
@@ -380,11 +370,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
             raise ValueError(
                 f"team_reward must be one of {TEAM_REWARDS}, got {self.team_reward!r}"
             )
-        if not isinstance(self.checkpoint_replay, bool):
-            raise ValueError(
-                f"checkpoint_replay must be True or False, got "
-                f"{self.checkpoint_replay!r}"
-            )
+        check_bool("checkpoint_replay", self.checkpoint_replay)
         if self.sharing_mode not in SHARING_MODES:
             raise ValueError(
                 f"QMIX sharing mode must be one of {SHARING_MODES}, got "
@@ -396,10 +382,7 @@ class QMIXConfig(MARLConfigMixin, AlgorithmConfig):
                 f"{self.rsp_options} disagree: use .rsp(...) / .rsp(enabled=False)"
             )
         check_learner_threads(self.learner_threads)
-        if not isinstance(self.sample_ahead, bool):
-            raise ValueError(
-                f"sample_ahead must be True or False, got {self.sample_ahead!r}"
-            )
+        check_bool("sample_ahead", self.sample_ahead)
         if self.num_learners > 1:
             raise ValueError(
                 f"QMIX supports num_learners 0 or 1, got {self.num_learners} (the "
