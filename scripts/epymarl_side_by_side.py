@@ -169,8 +169,7 @@ def _run_name(side: str, algo: str, seed: int, tag: str | None) -> str:
 def run_all(args) -> None:
     runs = Path(args.out) / RECORDS
     runs.mkdir(parents=True, exist_ok=True)
-    stride = getattr(args, "seed_stride", 1)
-    seeds = [args.first_seed + k * stride for k in range(args.seeds)]
+    seeds = [args.first_seed + k * args.seed_stride for k in range(args.seeds)]
     for k, seed in enumerate(seeds):
         for algo in args.algos:
             sides = ("epymarl", "ours") if k % 2 == 0 else ("ours", "epymarl")

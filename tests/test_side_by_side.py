@@ -67,7 +67,8 @@ def test_sides_runs_only_the_named_side_and_skips_finished_runs(
     )
     _run(tmp_path, "ours", 3, 1000.0, [[0, -30.0]])  # ours, seed 3: finished
     args = argparse.Namespace(
-        out=str(tmp_path), first_seed=3, seeds=2, algos=["mappo"], tag=None,
+        out=str(tmp_path), first_seed=3, seeds=2, seed_stride=1, algos=["mappo"],
+        tag=None,
         steps={"mappo": 50_000}, sides=["ours"],
     )  # fmt: skip
     sbs.run_all(args)

@@ -8,6 +8,7 @@ from ray.rllib.core.columns import Columns
 from rsp_rllib import MAPPO, MAPPOConfig
 from rsp_rllib import constants as C
 from rsp_rllib.algorithms.registry import ALGORITHMS, get_algorithm
+from tests.learner_batch import learner_batch
 
 
 def small(config: MAPPOConfig, seed: int = 0) -> MAPPOConfig:
@@ -64,14 +65,7 @@ def test_train_batch_logp_matches_sampling_logp(ray_start, trunk):
     try:
         runner = algo.env_runner
         episodes = runner.sample(num_timesteps=300, random_actions=False)
-        learner = algo.learner_group._learner
-        batch = learner._learner_connector(
-            rl_module=learner.module,
-            batch={},
-            episodes=episodes,
-            shared_data={},
-            metrics=learner.metrics,
-        )[C.SHARED_MODULE_ID]
+        learner, batch = learner_batch(algo, episodes)
         module = learner.module[C.SHARED_MODULE_ID]
         with torch.no_grad():
             out = module.forward_train(batch)

@@ -17,6 +17,7 @@ from rsp_rllib import constants as C
 from rsp_rllib.algorithms.mappo.mappo_learner import rmappo_value_loss
 from rsp_rllib.connectors import ActiveMaskConnector, MAPPOAdvantages
 from rsp_rllib.experiments.run_spec import TrialOptions
+from tests.learner_batch import learner_batch
 
 # -- the reference: on-policy MAPPO (marlbenchmark/on-policy), transcribed --------
 
@@ -105,18 +106,6 @@ def _rmappo(rsp: bool = False, **network) -> MAPPOConfig:
     )
 
 
-def _learner_batch(algo, episodes):
-    learner = algo.learner_group._learner
-    batch = learner._learner_connector(
-        rl_module=learner.module,
-        batch={},
-        episodes=episodes,
-        shared_data={},
-        metrics=learner.metrics,
-    )
-    return learner, batch[C.SHARED_MODULE_ID]
-
-
 @pytest.mark.parametrize("rsp", [False, True])
 def test_loss_on_a_fixed_batch_matches_the_reference(ray_start, rsp):
     """Policy, entropy and value terms with dead agents masked, as rMAPPO's
@@ -124,7 +113,7 @@ def test_loss_on_a_fixed_batch_matches_the_reference(ray_start, rsp):
     algo = _rmappo(rsp).build_algo()
     try:
         episodes = algo.env_runner.sample(num_timesteps=300, random_actions=False)
-        learner, batch = _learner_batch(algo, episodes)
+        learner, batch = learner_batch(algo, episodes)
         module = learner.module[C.SHARED_MODULE_ID].unwrapped()
         g = torch.Generator().manual_seed(1)
         valid = batch[Columns.LOSS_MASK]
@@ -202,7 +191,7 @@ def test_critic_sequences_start_from_the_state_the_runner_carried(ray_start):
 
         def values(max_seq_len):
             module.model_config["max_seq_len"] = max_seq_len
-            _, b = _learner_batch(algo, copy.deepcopy(episodes))
+            _, b = learner_batch(algo, copy.deepcopy(episodes))
             return b, b[Columns.VF_PREDS].numpy().ravel()
 
         short, v10 = values(10)
@@ -254,7 +243,7 @@ def test_smax_dead_agents_are_masked(ray_start):
                 for e in order(episodes, agents_that_stepped_only=False)
             ]
         )
-        _, batch = _learner_batch(algo, episodes)
+        _, batch = learner_batch(algo, episodes)
         valid = batch[Columns.LOSS_MASK]
         active = batch[C.ACTIVE]
         # The connector appended RLlib's bootstrap step to each episode chunk.

@@ -17,6 +17,7 @@ from rsp_rllib.algorithms.running_stats import RunningMeanStd
 from rsp_rllib.connectors import MAPPOAdvantages
 from rsp_rllib.connectors.mappo_advantages import nstep_value_targets
 from rsp_rllib.experiments.train import apply_overrides
+from tests.learner_batch import learner_batch
 
 
 def ref_nstep(values, rewards, terminateds, truncateds, gamma, n):
@@ -172,13 +173,7 @@ def test_the_learner_computes_epymarls_advantages_and_checkpoints_the_stats(
         assert not piece.standardize_advantages and piece.standardize_rewards
 
         episodes = algo.env_runner.sample(num_timesteps=300, random_actions=False)
-        batch = learner._learner_connector(
-            rl_module=learner.module,
-            batch={},
-            episodes=episodes,
-            shared_data={},
-            metrics=learner.metrics,
-        )[C.SHARED_MODULE_ID]
+        _, batch = learner_batch(algo, episodes)
         stats = piece._reward_stats[str(C.SHARED_MODULE_ID)]
         mask = batch[Columns.LOSS_MASK].numpy().astype(bool)
         raw_rewards = batch[Columns.REWARDS].numpy()
