@@ -55,6 +55,21 @@ def read_text(path: str) -> str:
         return f.read().decode()
 
 
+def list_dir(path: str) -> list[str]:
+    """The paths of the entries directly under the folder ``path`` (a local path or
+    a URI), sorted; [] if there is no such folder."""
+    if not is_uri(path):
+        folder = Path(path)
+        return sorted(str(p) for p in folder.iterdir()) if folder.is_dir() else []
+    filesystem, p = _fs(path)
+    from pyarrow import fs
+
+    if filesystem.get_file_info(p).type != fs.FileType.Directory:
+        return []
+    infos = filesystem.get_file_info(fs.FileSelector(p, recursive=False))
+    return sorted(join(path, info.base_name) for info in infos)
+
+
 def write_bytes(path: str, data: bytes) -> None:
     """Writes ``data`` to ``path`` atomically."""
     if not is_uri(path):

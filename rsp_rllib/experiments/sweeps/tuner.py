@@ -20,6 +20,7 @@ local learner, + 1 CPU per env runner, + ``gpus_per_learner`` GPUs).
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import json
 import os
@@ -35,7 +36,7 @@ from rsp_rllib.experiments.iteration import (
 )
 from rsp_rllib.experiments.run_spec import TrialOptions
 from rsp_rllib.experiments.sweeps.grids import Run, SweepPlan
-from rsp_rllib.experiments.sweeps.storage import join, read_text, write_text
+from rsp_rllib.experiments.sweeps.storage import join, list_dir, read_text, write_text
 from rsp_rllib.experiments.train import build_config
 
 #: Re-exported: the end-of-iteration rule of every trial lives in
@@ -258,11 +259,77 @@ def collect_grids(plan: SweepPlan, storage: str) -> list[Any]:
     for exp in experiments(plan):
         path = join(storage, exp.name)
         if tune.Tuner.can_restore(path):
-            tuner = tune.Tuner.restore(
-                path, trainable=exp.trainable, param_space=param_space(plan, exp)
-            )
+            # Reading needs no param space (only resuming does), so an experiment
+            # started by another code version reads too.
+            tuner = tune.Tuner.restore(path, trainable=exp.trainable)
             grids.append(tuner.get_results())
     return grids
+
+
+#: How Ray 2.60's ``Tuner.restore`` words a param space whose keys differ from the
+#: saved one's (``TunerInternal._validate_param_space_on_restore``).
+_TUNE_KEYS_MISMATCH = "Invalid `param_space` input to `Tuner.restore()`"
+
+
+def restore_tuner(path: str, trainable: Any, space: dict[str, Any], **kwargs) -> Any:
+    """``tune.Tuner.restore(path, trainable, param_space=space, **kwargs)``.
+
+    Tune resumes an experiment only with a param space of the same keys. A
+    sweep's keys are its trial configs' fields, so a checkout that added or
+    removed a config field cannot resume an experiment an earlier one started;
+    Tune says so by listing some 300 keys twice. This raises a ValueError that
+    names the fields that differ and the code version the experiment was started
+    with instead (Tune's other errors pass through).
+    """
+    from ray import tune
+
+    try:
+        return tune.Tuner.restore(
+            path, trainable=trainable, param_space=space, **kwargs
+        )
+    except ValueError as e:
+        if not str(e).startswith(_TUNE_KEYS_MISMATCH):
+            raise
+        raise ValueError(_keys_mismatch_message(path, str(e))) from None
+
+
+def _keys_mismatch_message(path: str, tune_message: str) -> str:
+    from rsp_rllib.experiments.code_version import code_version
+
+    diff = ""
+    found = re.search(r"Got: (\[.*?\])\s*Expected: (\[.*?\])\s*$", tune_message, re.S)
+    if found:
+        given, saved = (set(ast.literal_eval(g)) for g in found.groups())
+        parts = [
+            f"{what}: {', '.join(sorted(keys))}"
+            for what, keys in (("added", given - saved), ("removed", saved - given))
+            if keys
+        ]
+        diff = f" ({'; '.join(parts)})" if parts else ""
+    started = _started_version(path)
+    commit = re.search(r"\+g([0-9a-f]+)", started or "")
+    how = f"`git checkout {commit.group(1)}`" if commit else "a checkout of that commit"
+    return (
+        f"cannot resume the experiment at {path}: it was started by rsp_rllib "
+        f"{started or '(version not recorded)'}, and this checkout ({code_version()}) "
+        f"builds trial configs with other fields{diff}. Tune resumes an experiment "
+        "only with the fields it started with: resume it with the code that started "
+        f"it ({how}), or start it again under another --name"
+    )
+
+
+def _started_version(path: str) -> str | None:
+    """The code version a trial of the experiment at ``path`` recorded in its
+    ``params.json`` (None if no trial has one)."""
+    for entry in list_dir(path):
+        try:
+            params = json.loads(read_text(join(entry, "params.json")))
+        except (FileNotFoundError, NotADirectoryError, ValueError):
+            continue
+        version = (params.get(SWEEP_KEY) or {}).get("code_version")
+        if version:
+            return version
+    return None
 
 
 def trial_name(trial: Any) -> str:
@@ -376,11 +443,8 @@ def _tuner(
         # The param space again: Tune keeps its non-primitive values (config
         # classes, the prebuilt configs) only in memory, so trials it had not
         # created yet (with max_concurrent) would get its placeholders instead.
-        return tune.Tuner.restore(
-            path,
-            trainable=exp.trainable,
-            resume_errored=True,
-            param_space=param_space(plan, exp),
+        return restore_tuner(
+            path, exp.trainable, param_space(plan, exp), resume_errored=True
         )
     print(
         f"[sweep] starting {exp.name}: {len(exp.runs)} runs x "
