@@ -5,7 +5,8 @@ instead, for changes outside the learner (env runners, connectors).
 Usage:
     python scripts/learner_ab.py --base REV [--algos qmix qmix-rsp]
         [--task smax/smacv2_5_units] [--updates 5] [--rounds 3] [--seed 0]
-        [--train STEPS] [--out results/testbeds/learner_ab/NAME.md] [--note TEXT]
+        [--train STEPS [--base-set K=V ...] [--new-set K=V ...]]
+        [--out results/testbeds/learner_ab/NAME.md] [--note TEXT]
 
 ``REV`` is a git revision of this repository (e.g. the commit before a change);
 it is checked out into a temporary worktree (removed afterwards) and compared with
@@ -24,7 +25,9 @@ With ``--train STEPS`` each process instead runs ``rsp-rllib train --algo ALGO
 evaluation only at the end): the table gives its training env steps/s
 (``summary.json``'s ``env_steps_per_s``) and the numbers are the run's training
 return, RSA and final greedy return, which the same seed makes identical for a
-change that only makes training faster.
+change that only makes training faster. ``--base-set`` / ``--new-set K=V`` (with
+``--train``) add ``--set K=V`` to one side's runs: with ``--base HEAD`` that
+compares two settings of one checkout (e.g. ``--new-set learner_threads=2``).
 """
 
 from __future__ import annotations
@@ -76,14 +79,19 @@ def worker(algo: str, task: str, updates: int, seed: int) -> dict:
     }
 
 
-def train_worker(algo: str, task: str, steps: int, seed: int) -> dict:
-    """One checkout's training run (run with that checkout importable)."""
+def train_worker(
+    algo: str, task: str, steps: int, seed: int, overrides: list[str] = ()
+) -> dict:
+    """One checkout's training run (run with that checkout importable), with
+    ``--set`` for each of ``overrides``."""
     from rsp_rllib.experiments.cli import main as cli
 
     with tempfile.TemporaryDirectory(prefix="train-ab-") as out:
         argv = ["train", "--algo", algo, "--env", task, "--steps", str(steps)]
         argv += ["--seed", str(seed), "--eval-every", str(10 * steps)]
         argv += ["--out", out, "--quiet"]
+        for override in overrides:
+            argv += ["--set", override]
         with contextlib.redirect_stdout(sys.stderr):
             code = cli(argv)
         if code:
@@ -97,8 +105,11 @@ def train_worker(algo: str, task: str, steps: int, seed: int) -> dict:
     }
 
 
-def _run(checkout: Path, args: argparse.Namespace, algo: str) -> dict:
-    """``worker`` in a fresh process that imports rsp_rllib from ``checkout``."""
+def _run(
+    checkout: Path, args: argparse.Namespace, algo: str, overrides: list[str] = ()
+) -> dict:
+    """``worker`` in a fresh process that imports rsp_rllib from ``checkout``
+    (``overrides``: its ``--set`` values, with ``--train``)."""
     env = {**os.environ, "PYTHONPATH": str(checkout)}
     cmd = [
         sys.executable,
@@ -114,6 +125,8 @@ def _run(checkout: Path, args: argparse.Namespace, algo: str) -> dict:
     ]
     if args.train:
         cmd += ["--train", str(args.train)]
+        for override in overrides:
+            cmd += ["--set", override]
     done = subprocess.run(cmd, cwd=checkout, env=env, capture_output=True, text=True)
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     if done.returncode != 0 or not lines:
@@ -184,7 +197,7 @@ def train_table(
         "",
         f"Written by `python scripts/learner_ab.py --base {base_rev} --algos "
         f"{' '.join(results)} --task {args.task} --train {args.train} "
-        f"--rounds {args.rounds} --seed {args.seed}` on "
+        f"--rounds {args.rounds} --seed {args.seed}{_sets(args)}` on "
         f"{datetime.date.today().isoformat()}"
         + (f" ({args.note})" if args.note else "")
         + ". Training env steps/s of `rsp-rllib train` (the CLI's defaults), each "
@@ -205,6 +218,15 @@ def train_table(
     )
 
 
+def _sets(args: argparse.Namespace) -> str:
+    """The ``--base-set`` / ``--new-set`` arguments as given (for the table)."""
+    return "".join(
+        f" --{side}-set {v}"
+        for side in ("base", "new")
+        for v in getattr(args, f"{side}_set", None) or []
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(usage=__doc__)
     p.add_argument("--base", help="git revision to compare this checkout with")
@@ -216,11 +238,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--train", type=int, default=None, metavar="STEPS")
     p.add_argument("--out", default=None, help="Markdown file (default: print)")
     p.add_argument("--note", default="", help="a line on the conditions (load)")
+    p.add_argument("--base-set", action="append", default=[], metavar="K=V")
+    p.add_argument("--new-set", action="append", default=[], metavar="K=V")
+    p.add_argument("--set", action="append", default=[], help=argparse.SUPPRESS)
     p.add_argument("--worker", metavar="ALGO", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
         if args.train:
-            out = train_worker(args.worker, args.task, args.train, args.seed)
+            out = train_worker(args.worker, args.task, args.train, args.seed, args.set)
         else:
             out = worker(args.worker, args.task, args.updates, args.seed)
         print(json.dumps(out))
@@ -232,6 +257,12 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     if args.train is not None and args.train < 1:
         p.error(f"--train must be >= 1 env steps, got {args.train}")
+    for side in ("base", "new"):
+        for value in getattr(args, f"{side}_set"):
+            if args.train is None:
+                p.error(f"--{side}-set applies to --train runs only, got {value!r}")
+            if "=" not in value:
+                p.error(f"--{side}-set takes KEY=VALUE, got {value!r}")
     rev = subprocess.run(
         ["git", "rev-parse", "--short", f"{args.base}^{{commit}}"],
         cwd=ROOT,
@@ -253,7 +284,8 @@ def main(argv: list[str] | None = None) -> int:
         results: dict[str, list] = {a: [] for a in args.algos}
         for r in range(args.rounds):
             for algo in args.algos:
-                a, b = _run(worktree, args, algo), _run(ROOT, args, algo)
+                a = _run(worktree, args, algo, args.base_set)
+                b = _run(ROOT, args, algo, args.new_set)
                 results[algo].append((a, b))
                 key, unit = (
                     ("env_steps_per_s", "env steps/s")

@@ -60,6 +60,9 @@ def test_train_table_gives_speed_ratios_and_whether_the_runs_agree(ab):
     lines = ab.train_table(args, "abc1234", "0.1.0+gdef", results).splitlines()
     assert lines[0] == "# mappo training: abc1234 against 0.1.0+gdef"
     assert "--train 40000 --rounds 2 --seed 1" in lines[2]
+    args.new_set = ["learner_threads=2"]
+    lines = ab.train_table(args, "abc1234", "0.1.0+gdef", results).splitlines()
+    assert "--seed 1 --new-set learner_threads=2`" in lines[2]
     assert "| mappo | 40000 | 0 | 1000 | 1500 | 1.50 | yes |" in lines
     assert "| mappo | 40000 | 1 | 1200 | 1200 | 1.00 | NO |" in lines
     assert "| mappo | | median | 1100 | 1350 | 1.23 | |" in lines
@@ -72,6 +75,11 @@ def test_train_table_gives_speed_ratios_and_whether_the_runs_agree(ab):
         (["--base", "HEAD", "--updates", "0"], "--updates must be >= 1"),
         (["--base", "HEAD", "--train", "0"], "--train must be >= 1 env steps"),
         (["--base", "no-such-revision-xyz"], "is not a commit of this repository"),
+        (["--base", "HEAD", "--new-set", "lr=1"], "--new-set applies to --train"),
+        (
+            ["--base", "HEAD", "--train", "10", "--base-set", "lr"],
+            "--base-set takes KEY=VALUE, got 'lr'",
+        ),
     ],
 )
 def test_bad_arguments_are_named(ab, argv, message, capsys):
