@@ -6,7 +6,11 @@ from ray import tune
 
 from rsp_rllib.experiments.code_version import code_version
 from rsp_rllib.experiments.sweeps.storage import list_dir
-from rsp_rllib.experiments.sweeps.tuner import SWEEP_KEY, restore_tuner
+from rsp_rllib.experiments.sweeps.tuner import (
+    SWEEP_KEY,
+    ResumeFieldsError,
+    restore_tuner,
+)
 
 STARTED = "0.1.0+gabc123def456"
 
@@ -31,7 +35,7 @@ def experiment(ray_start, tmp_path_factory):
 
 
 def test_other_fields_are_named_with_the_version_that_started_it(experiment):
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(ResumeFieldsError) as info:
         restore_tuner(experiment, _trainable, _space(new_field=2, other=3))
     message = str(info.value)
     assert f"it was started by rsp_rllib {STARTED}" in message

@@ -7,6 +7,7 @@ from ray.tune.utils.log import set_verbosity
 
 from rsp_rllib.algorithms.rsp_options import RSPOptions
 from rsp_rllib.experiments.cli import main
+from rsp_rllib.experiments.sweeps import tuner as sweep_tuner
 from rsp_rllib.experiments.sweeps.dataset import read_results
 
 
@@ -48,7 +49,7 @@ def test_a_sweep_an_older_version_started_is_not_resumed(capsys, tmp_path):
     assert "its trials run as 'algorithm'" in err and "another --name" in err
 
 
-def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):
+def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys, monkeypatch):
     # Tune's verbosity is process-wide; an earlier Tune run (verbose=1) leaves it
     # low, which must not hide the sweep's progress table.
     set_verbosity(1)
@@ -128,6 +129,22 @@ def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys):
         .reset_index(drop=True),
         df.sort_values(["trial_id", "iteration"]).reset_index(drop=True),
     )
+    # A checkout whose trial configs have another field (a new config option)
+    # cannot resume it: exit 2, naming the field; --collect still reads it.
+    real_space = sweep_tuner.param_space
+    with monkeypatch.context() as m:
+        m.setattr(
+            sweep_tuner,
+            "param_space",
+            lambda plan, exp: {**real_space(plan, exp), "new_option": 1},
+        )
+        assert main([*argv, "--resume"]) == 2
+        err = capsys.readouterr().err
+        assert "builds trial configs with other fields (added: new_option)" in err
+        assert "Traceback" not in err
+        shutil.rmtree(results)
+        assert main([*argv, "--collect"]) == 0
+    assert len(read_results(str(results))) == 6
     # --resume with other options names the difference.
     assert main([*argv[:-2], "--budget", "8000", "--resume"]) == 2
     assert "budget: saved 6000, given 8000" in capsys.readouterr().err

@@ -294,11 +294,18 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
         return _collect_only(plan, storage, results)
     from rsp_rllib.experiments.cluster import ClusterError
     from rsp_rllib.experiments.run_folder import RunFolderError
+    from rsp_rllib.experiments.sweeps.tuner import ResumeFieldsError
     from rsp_rllib.experiments.train import SettingsError
 
     try:
         df, path = _run_locked(plan, args, storage, results)
-    except (FileExistsError, RunFolderError, ClusterError, SettingsError) as e:
+    except (
+        FileExistsError,
+        RunFolderError,
+        ClusterError,
+        SettingsError,
+        ResumeFieldsError,
+    ) as e:
         return _error(e)
     return _report_end(plan, df, path, storage, results)
 

@@ -266,6 +266,11 @@ def collect_grids(plan: SweepPlan, storage: str) -> list[Any]:
     return grids
 
 
+class ResumeFieldsError(ValueError):
+    """An experiment cannot be resumed: this checkout's trial configs have other
+    fields than those it was started with."""
+
+
 #: How Ray 2.60's ``Tuner.restore`` words a param space whose keys differ from the
 #: saved one's (``TunerInternal._validate_param_space_on_restore``).
 _TUNE_KEYS_MISMATCH = "Invalid `param_space` input to `Tuner.restore()`"
@@ -277,9 +282,10 @@ def restore_tuner(path: str, trainable: Any, space: dict[str, Any], **kwargs) ->
     Tune resumes an experiment only with a param space of the same keys. A
     sweep's keys are its trial configs' fields, so a checkout that added or
     removed a config field cannot resume an experiment an earlier one started;
-    Tune says so by listing some 300 keys twice. This raises a ValueError that
-    names the fields that differ and the code version the experiment was started
-    with instead (Tune's other errors pass through).
+    Tune says so by listing some 300 keys twice. This raises a
+    :class:`ResumeFieldsError` that names the fields that differ and the code
+    version the experiment was started with instead (Tune's other errors pass
+    through).
     """
     from ray import tune
 
@@ -290,7 +296,7 @@ def restore_tuner(path: str, trainable: Any, space: dict[str, Any], **kwargs) ->
     except ValueError as e:
         if not str(e).startswith(_TUNE_KEYS_MISMATCH):
             raise
-        raise ValueError(_keys_mismatch_message(path, str(e))) from None
+        raise ResumeFieldsError(_keys_mismatch_message(path, str(e))) from None
 
 
 def _keys_mismatch_message(path: str, tune_message: str) -> str:
