@@ -42,6 +42,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -80,7 +81,7 @@ def worker(algo: str, task: str, updates: int, seed: int) -> dict:
 
 
 def train_worker(
-    algo: str, task: str, steps: int, seed: int, overrides: list[str] = ()
+    algo: str, task: str, steps: int, seed: int, overrides: Sequence[str] = ()
 ) -> dict:
     """One checkout's training run (run with that checkout importable), with
     ``--set`` for each of ``overrides``."""
@@ -106,7 +107,7 @@ def train_worker(
 
 
 def _run(
-    checkout: Path, args: argparse.Namespace, algo: str, overrides: list[str] = ()
+    checkout: Path, args: argparse.Namespace, algo: str, overrides: Sequence[str] = ()
 ) -> dict:
     """``worker`` in a fresh process that imports rsp_rllib from ``checkout``
     (``overrides``: its ``--set`` values, with ``--train``)."""
@@ -223,7 +224,7 @@ def _sets(args: argparse.Namespace) -> str:
     return "".join(
         f" --{side}-set {v}"
         for side in ("base", "new")
-        for v in getattr(args, f"{side}_set", None) or []
+        for v in getattr(args, f"{side}_set")
     )
 
 

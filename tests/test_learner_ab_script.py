@@ -47,7 +47,9 @@ def test_table_gives_ratios_medians_and_whether_the_numbers_agree(ab):
 
 
 def test_train_table_gives_speed_ratios_and_whether_the_runs_agree(ab):
-    args = argparse.Namespace(task="smax/3m", train=40000, rounds=2, seed=1, note="")
+    args = argparse.Namespace(
+        task="smax/3m", train=40000, rounds=2, seed=1, note="", base_set=[], new_set=[]
+    )
 
     def run(speed: float, ret: str = "1.5") -> dict:
         return {
@@ -60,12 +62,12 @@ def test_train_table_gives_speed_ratios_and_whether_the_runs_agree(ab):
     lines = ab.train_table(args, "abc1234", "0.1.0+gdef", results).splitlines()
     assert lines[0] == "# mappo training: abc1234 against 0.1.0+gdef"
     assert "--train 40000 --rounds 2 --seed 1" in lines[2]
-    args.new_set = ["learner_threads=2"]
-    lines = ab.train_table(args, "abc1234", "0.1.0+gdef", results).splitlines()
-    assert "--seed 1 --new-set learner_threads=2`" in lines[2]
     assert "| mappo | 40000 | 0 | 1000 | 1500 | 1.50 | yes |" in lines
     assert "| mappo | 40000 | 1 | 1200 | 1200 | 1.00 | NO |" in lines
     assert "| mappo | | median | 1100 | 1350 | 1.23 | |" in lines
+    args.new_set = ["learner_threads=2"]
+    lines = ab.train_table(args, "abc1234", "0.1.0+gdef", results).splitlines()
+    assert "--seed 1 --new-set learner_threads=2`" in lines[2]
 
 
 @pytest.mark.parametrize(
