@@ -145,6 +145,22 @@ def test_sweep_results_resume_and_report(ray_start, tmp_path, capsys, monkeypatc
         shutil.rmtree(results)
         assert main([*argv, "--collect"]) == 0
     assert len(read_results(str(results))) == 6
+    # Trials that another commit started resume only with --allow-code-change
+    # (refused before Ray starts; allowed with a warning).
+    from rsp_rllib.experiments import code_version as code_version_module
+
+    with monkeypatch.context() as m:
+        m.setattr(
+            code_version_module, "code_version", lambda root=None: "0.1.0+g0a1b2c3d4e5f"
+        )
+        assert main([*argv, "--resume"]) == 2
+        err = capsys.readouterr().err
+        assert "this checkout (0.1.0+g0a1b2c3d4e5f)" in err
+        assert "--allow-code-change" in err and "Traceback" not in err
+        assert main([*argv, "--resume", "--allow-code-change"]) == 0
+        assert "[sweep] warning: --allow-code-change" in capsys.readouterr().err
+    assert main([*argv, "--allow-code-change"]) == 2
+    assert "applies to --resume only" in capsys.readouterr().err
     # --resume with other options names the difference.
     assert main([*argv[:-2], "--budget", "8000", "--resume"]) == 2
     assert "budget: saved 6000, given 8000" in capsys.readouterr().err

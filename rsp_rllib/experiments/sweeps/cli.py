@@ -130,6 +130,12 @@ def _add_running_arguments(p: argparse.ArgumentParser) -> None:
         help="continue an interrupted sweep from its checkpoints (same options)",
     )
     p.add_argument(
+        "--allow-code-change",
+        action="store_true",
+        help="with --resume: continue trials that another code version (commit) "
+        "started with this checkout's code (refused without it)",
+    )
+    p.add_argument(
         "--collect",
         action="store_true",
         help="run nothing: write the results dataset from what the sweep's Tune "
@@ -214,6 +220,17 @@ def _check_trial_runner(saved: SweepPlan) -> None:
         )
 
 
+def _check_code_versions(plan: SweepPlan, storage: str, allow: bool) -> None:
+    """Each experiment's trials resume only with the code they started with, or
+    with ``--allow-code-change`` (a warning); before Ray starts."""
+    from rsp_rllib.experiments.sweeps.tuner import check_resume_version, experiments
+
+    for exp in experiments(plan):
+        warning = check_resume_version(join(storage, exp.name), allow_code_change=allow)
+        if warning:
+            print(warning, file=sys.stderr, flush=True)
+
+
 def oversubscription_warning(args: argparse.Namespace) -> str | None:
     """A warning line when a local Ray is to be started with more CPUs
     (``--num-cpus``) than this machine has; None otherwise (or on a cluster)."""
@@ -273,11 +290,14 @@ def run_from_args(sweep: str, args: argparse.Namespace) -> int:
     results = absolute(args.results) if args.results else join(storage, RESULTS_DIRNAME)
     try:
         plan = _plan(sweep, args)  # Validates every name and number first.
+        if args.allow_code_change and not args.resume:
+            raise ValueError("--allow-code-change applies to --resume only")
         if args.resume or args.collect:
             saved = load_plan(storage, plan.name)
             _check_same_grid(saved, plan)
             if args.resume:
                 _check_trial_runner(saved)
+                _check_code_versions(saved, storage, args.allow_code_change)
             plan = saved
     except (ValueError, FileNotFoundError, argparse.ArgumentTypeError) as e:
         return _error(e)

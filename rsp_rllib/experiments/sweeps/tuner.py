@@ -313,8 +313,7 @@ def _keys_mismatch_message(path: str, tune_message: str) -> str:
         ]
         diff = f" ({'; '.join(parts)})" if parts else ""
     started = _started_version(path)
-    commit = re.search(r"\+g([0-9a-f]+)", started or "")
-    how = f"`git checkout {commit.group(1)}`" if commit else "a checkout of that commit"
+    how = _checkout_hint(started)
     return (
         f"cannot resume the experiment at {path}: it was started by rsp_rllib "
         f"{started or '(version not recorded)'}, and this checkout ({code_version()}) "
@@ -324,18 +323,85 @@ def _keys_mismatch_message(path: str, tune_message: str) -> str:
     )
 
 
+def _checkout_hint(version: str | None) -> str:
+    """How to get the code of ``version``: ``git checkout <commit>`` when it names
+    one (``+g<commit>``)."""
+    commit = re.search(r"\+g([0-9a-f]+)", version or "")
+    if commit is None:
+        return "a checkout of that commit"
+    return f"`git checkout {commit.group(1)}`"
+
+
 def _started_version(path: str) -> str | None:
     """The code version a trial of the experiment at ``path`` recorded in its
     ``params.json`` (None if no trial has one)."""
+    versions = started_versions(path)
+    return versions[0] if versions else None
+
+
+def started_versions(path: str) -> list[str]:
+    """The code versions the trials of the experiment at ``path`` recorded in
+    their ``params.json`` (each trial's first start), in trial order, each once;
+    empty when there is no experiment or no trial recorded one."""
+    found: list[str] = []
     for entry in list_dir(path):
         try:
             params = json.loads(read_text(join(entry, "params.json")))
         except (FileNotFoundError, NotADirectoryError, ValueError):
             continue
         version = (params.get(SWEEP_KEY) or {}).get("code_version")
-        if version:
-            return version
-    return None
+        if version and version not in found:
+            found.append(version)
+    return found
+
+
+class ResumeVersionError(ValueError):
+    """An experiment's trials were started by other code than this checkout's."""
+
+
+def check_resume_version(path: str, *, allow_code_change: bool = False) -> str | None:
+    """Refuses to resume the experiment at ``path`` with other code than its trials
+    started with; returns a warning line to print, or None.
+
+    A resumed trial continues from its checkpoint with this checkout's code, while
+    its ``code_version`` (in its results) still names the code it started with: a
+    change of behaviour without a new config field (which Tune itself refuses,
+    :class:`ResumeFieldsError`) would go unseen in the results. So a trial started
+    by another version is a :class:`ResumeVersionError` naming both and the commit
+    to resume with, unless ``allow_code_change`` (then a warning). Versions cannot
+    be compared when this checkout has uncommitted changes (``.dirty``) or when
+    none was recorded (no git checkout, or sweeps older than the field): a warning
+    for the first, nothing for the second.
+    """
+    from rsp_rllib.experiments.code_version import code_version
+
+    current = code_version()
+    started = started_versions(path)
+    other = [v for v in started if v != current]
+    if not other:
+        if started and current.endswith(".dirty"):
+            return (
+                f"[sweep] warning: resuming {path} from a checkout with uncommitted "
+                f"changes ({current}): whether its code is the code the trials "
+                "started with cannot be told"
+            )
+        return None
+    names = ", ".join(other)
+    if allow_code_change:
+        return (
+            f"[sweep] warning: --allow-code-change: trials of {path} started by "
+            f"rsp_rllib {names} continue with this checkout ({current}); their "
+            "code_version in the results still names the first"
+        )
+    how = _checkout_hint(other[0])
+    raise ResumeVersionError(
+        f"cannot resume the experiment at {path} with this checkout ({current}): "
+        f"its trials were started by rsp_rllib {names}, and a resumed trial would "
+        "go on with other code while its results name the code it started with. "
+        f"Resume it with the code that started it ({how}), pass "
+        "--allow-code-change to go on with this checkout, or start it again under "
+        "another --name"
+    )
 
 
 def trial_name(trial: Any) -> str:
