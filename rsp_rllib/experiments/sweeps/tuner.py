@@ -341,8 +341,9 @@ def _started_version(path: str) -> str | None:
 
 def started_versions(path: str) -> list[str]:
     """The code versions the trials of the experiment at ``path`` recorded in
-    their ``params.json`` (each trial's first start), in trial order, each once;
-    empty when there is no experiment or no trial recorded one."""
+    their ``params.json`` (each trial's first start), each once, in the sorted
+    order of the trial folders' names (``list_dir``); empty when there is no
+    experiment or no trial recorded one."""
     found: list[str] = []
     for entry in list_dir(path):
         try:
