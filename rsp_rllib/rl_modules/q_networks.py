@@ -313,6 +313,26 @@ def _same_batch(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
     return all(x is y for x, y in zip(a, b, strict=True))
 
 
+def merge_equal_lengths(
+    groups: list[tuple[torch.Tensor, int]], b: int, t: int
+) -> list[tuple[torch.Tensor | None, int]]:
+    """Length groups (episode indices sorted by length, each group's longest
+    length) with neighbours of the same length merged into one: one GRU call
+    over their rows together costs less than one per group (its backward most).
+    All ``b`` episodes in one group as long as the batch (``t``, no padding, as on
+    MPE, whose episodes all last 25 steps) becomes ``(None, t)``: the whole batch,
+    no gather."""
+    merged: list[tuple[torch.Tensor, int]] = []
+    for episodes, t_g in groups:
+        if merged and merged[-1][1] == t_g:
+            merged[-1] = (torch.cat([merged[-1][0], episodes]), t_g)
+        else:
+            merged.append((episodes, t_g))
+    if len(merged) == 1 and merged[0][1] == t and merged[0][0].numel() == b:
+        return [(None, t)]
+    return merged
+
+
 def _episodes(t: torch.Tensor, episodes: torch.Tensor | None) -> torch.Tensor:
     """Rows ``episodes`` of ``t`` (dim 0), or ``t`` itself for None."""
     return t if episodes is None else torch.index_select(t, 0, episodes)
@@ -325,7 +345,8 @@ class _JointInputs:
     SMAX most episodes are far shorter than the 100-step limit that some reach, so
     the GRU would spend most of its time on padding. With a ``LOSS_MASK`` (and at
     least ``2 * LENGTH_BUCKETS`` episodes) the episodes are sorted by length and
-    split into :data:`LENGTH_BUCKETS` groups, and each group runs only up to its own
+    split into :data:`LENGTH_BUCKETS` groups (neighbours of the same longest length
+    merged: :func:`merge_equal_lengths`), and each group runs only up to its own
     longest episode. Every valid step gets the Q-values (and gate) of the padded
     forward pass (the GRU at step s reads steps <= s only; up to float rounding of
     the smaller matrix products). Padding beyond a group's longest episode gets
@@ -360,11 +381,15 @@ class _JointInputs:
         else:
             lengths = (mask.sum(1).long() + 1).clamp(max=t)  # Valid observations.
             order = torch.argsort(lengths)
-            groups = [
-                (g, int(lengths[g].max()))
-                for g in torch.tensor_split(order, LENGTH_BUCKETS)
-                if g.numel() > 0
-            ]
+            groups = merge_equal_lengths(
+                [
+                    (g, int(lengths[g].max()))
+                    for g in torch.tensor_split(order, LENGTH_BUCKETS)
+                    if g.numel() > 0
+                ],
+                b,
+                t,
+            )
         in_dim = obs_dim + (0 if prev is None else n_actions)
         agent_major = x.permute(0, 2, 1, 3)  # [B, n, T + 1, L], a view
         self.groups = []
