@@ -98,6 +98,118 @@ class TargetBatch:
     tau: float
 
 
+#: Bytes of float32 observations per chunk of rows in the target's passes: small
+#: enough that the temporaries stay in the allocator's heap and the CPU's caches
+#: (whole-batch temporaries of a 10-agent SMAX batch are ~50 MB each, and a fresh
+#: allocation of that size is paid again in page faults on every call).
+CHUNK_BYTES = 1 << 22
+
+
+def _cat(parts: list[torch.Tensor]) -> torch.Tensor:
+    return parts[0] if len(parts) == 1 else torch.cat(parts)
+
+
+class _Chunks:
+    """The data rows of one ``compute`` call, gathered chunk by chunk.
+
+    Data rows are the valid ones (all when ``valid`` is None or all true), taken
+    from ``obs`` as it comes (often a non-contiguous slice of a train batch) by
+    their leading indices, never copying the padded whole; :data:`CHUNK_BYTES` of
+    observations per chunk.
+
+    Args:
+        obs: ``[..., n, L]`` float32.
+        alive: ``[prod(...), n]`` float32 weights (1 alive, 0 dead).
+        valid: bool ``[...]`` or None.
+    """
+
+    def __init__(
+        self, obs: torch.Tensor, alive: torch.Tensor, valid: torch.Tensor | None
+    ) -> None:
+        lead = obs.shape[:-2]
+        n, L = obs.shape[-2:]
+        self.obs = obs
+        self.rows = None  # Flat indices of the data rows; None: every row.
+        self.index = None  # Their leading indices (a tuple), or None: flat rows.
+        if valid is not None and not bool(valid.all()):
+            self.index = valid.nonzero(as_tuple=True)
+            self.rows = valid.reshape(-1).nonzero().squeeze(1)
+            alive = alive[self.rows]
+        elif not obs.is_contiguous() and len(lead) > 1:
+            self.index = torch.ones(lead, dtype=torch.bool).nonzero(as_tuple=True)
+        self.flat = obs.reshape(-1, n, L) if self.index is None else None
+        self.alive = alive
+        self.count = alive.shape[0]
+        step = max(1, CHUNK_BYTES // max(1, n * L * 4))
+        self.spans = [
+            slice(i, min(i + step, self.count)) for i in range(0, self.count, step)
+        ] or [slice(0, 0)]  # No data row: one empty chunk.
+
+    def __iter__(self):
+        """``(x [c, n, L], alive [c, n])`` per chunk."""
+        for span in self.spans:
+            if self.index is None:
+                x = self.flat[span]
+            else:
+                x = self.obs[tuple(i[span] for i in self.index)]
+            yield x, self.alive[span]
+
+
+class _BatchMoments:
+    """Count, mean and squared deviations of one batch's alive rows, in float64,
+    accumulated chunk by chunk around a shift (the running mean, else the first
+    chunk's mean): ``mean = c + S1 / N`` and ``M2 = S2 - S1^2 / N`` with ``S1``,
+    ``S2`` the weighted sums of ``x - c`` and ``(x - c)^2``. With the shift near the
+    mean nothing cancels: the statistics of a two-pass computation to float64
+    rounding (test)."""
+
+    def __init__(self, shift: torch.Tensor | None) -> None:
+        self.shift = shift
+        self.count = 0.0
+        self.s1: torch.Tensor | None = None
+        self.s2: torch.Tensor | None = None
+
+    def add(self, x: torch.Tensor, alive: torch.Tensor) -> None:
+        """Folds in the rows ``x [c, n, L]`` of weight ``alive [c, n]`` > 0."""
+        w = alive.reshape(-1)
+        keep = (w > 0).nonzero().squeeze(1)
+        if keep.numel() == 0:
+            return
+        xk = x.reshape(-1, x.shape[-1]).index_select(0, keep).to(torch.float64)
+        wk = w.index_select(0, keep).to(torch.float64)
+        count = float(wk.sum())
+        if self.shift is None or self.shift.shape[0] != xk.shape[1]:
+            self.shift = (wk @ xk) / count  # (A feature-count mismatch: _merge.)
+        xk.sub_(self.shift)
+        s1, s2 = wk @ xk, wk @ xk.square_()
+        self.s1 = s1 if self.s1 is None else self.s1 + s1
+        self.s2 = s2 if self.s2 is None else self.s2 + s2
+        self.count += count
+
+    def result(self) -> tuple[float, torch.Tensor, torch.Tensor]:
+        """``(count, mean [L], M2 [L])`` (count > 0)."""
+        mean = self.shift + self.s1 / self.count
+        m2 = (self.s2 - self.s1 * self.s1 / self.count).clamp(min=0.0)
+        return self.count, mean, m2
+
+
+def _agent_spread(
+    x: torch.Tensor, a: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-feature population std across the alive agents ``[c, L]`` (0 where no
+    agent is alive) and its mean over features, os ``[c]``, of rows ``x [c, n, L]``
+    with alive ``a [c, n]``."""
+    na = a.sum(1, keepdim=True).clamp(min=1.0)  # [c, 1]
+    wa = a.unsqueeze(-1)
+    mean_a = (x * wa).sum(1) / na  # [c, L]
+    # One temporary, squared and masked in place (the same numbers as the
+    # out-of-place expression, bit for bit).
+    dev = x - mean_a.unsqueeze(1)
+    var = dev.square_().mul_(wa).sum(1) / na
+    spread_l = var.clamp(min=0.0).sqrt()
+    return spread_l, spread_l.mean(-1)
+
+
 class PreferenceTarget:
     """The preference target T^t and its running statistics (see the module doc).
 
@@ -126,22 +238,8 @@ class PreferenceTarget:
             return None
         return (self._m2 / self._count).clamp(min=0.0).sqrt()
 
-    def _update(self, obs: torch.Tensor, weight: torch.Tensor) -> None:
-        """Chan's parallel merge of the rows ``obs [N, n, L]`` weighted ``[N, n]``."""
-        w = weight.reshape(-1)
-        count = float(w.sum())
-        if count <= 0:
-            return
-        # Only the rows of weight > 0 (alive agents), one float64 copy of them
-        # modified in place, and the weighted sums as matrix-vector products
-        # (fewer passes over memory than elementwise products over every row; the
-        # same statistics to float64 rounding, test; the speed-up is measured in
-        # results/testbeds/fast_path.md).
-        keep = (w > 0).nonzero().squeeze(1)
-        x = obs.reshape(-1, obs.shape[-1]).index_select(0, keep).to(torch.float64)
-        wk = w.index_select(0, keep).to(torch.float64)
-        mean_b = (wk @ x) / count
-        m2_b = wk @ x.sub_(mean_b).square_()
+    def _merge(self, count: float, mean_b: torch.Tensor, m2_b: torch.Tensor) -> None:
+        """Chan's parallel merge of one batch's count, mean and squared deviations."""
         if self._mean is None or self._mean.shape != mean_b.shape:
             if self._mean is not None:
                 raise ValueError(
@@ -167,6 +265,12 @@ class PreferenceTarget:
     ) -> TargetBatch:
         """os, x and T of every row, after folding the rows into the statistics.
 
+        One pass over the data rows, a chunk of :data:`CHUNK_BYTES` at a time
+        (:class:`_Chunks`): each chunk's alive rows go into the batch's moments
+        and its per-feature spreads are kept (n times smaller than the rows); the
+        statistics are merged after the pass, and x divides the kept spreads by
+        the merged sigma.
+
         Args:
             obs: Raw observations ``[..., n, L]`` (any leading shape).
             alive: Optional bool ``[..., n]``; dead agents count in neither the
@@ -189,21 +293,21 @@ class PreferenceTarget:
             if valid is None
             else torch.as_tensor(valid).reshape(lead).to(torch.float32) > 0
         )
-        if v is not None and not bool(v.all()):
-            # Padding rows (most of a batch of short SMAX episodes) get os = x = 0
-            # without passing over their [n, L] observations; the valid rows get
-            # exactly what they would get in the padded computation (padding has
-            # weight 0 in the statistics). They are gathered from ``obs`` as it
-            # comes (often a non-contiguous slice of the train batch), never
-            # copying the padded whole.
-            rows = v.reshape(-1).nonzero().squeeze(1)
-            x_v, a_v = obs[v.nonzero(as_tuple=True)], a[rows]
-        else:
-            rows, x_v, a_v = None, obs.reshape(-1, n, L), a
-        if update:
-            self._update(x_v, a_v)
-        os_t, spread, tau = self._rows(x_v, a_v)
-        if rows is not None:
+        chunks = _Chunks(obs, a, v)
+        moments = _BatchMoments(self._mean) if update else None
+        os_parts, spread_l_parts = [], []
+        for x, a_c in chunks:
+            if moments is not None:
+                moments.add(x, a_c)
+            spread_l, os_c = _agent_spread(x, a_c)
+            spread_l_parts.append(spread_l)
+            os_parts.append(os_c)
+        if moments is not None and moments.count > 0:
+            self._merge(*moments.result())
+        spread, tau = self._relative_spread(spread_l_parts)
+        os_t = _cat(os_parts)
+        if chunks.rows is not None:
+            rows = chunks.rows
             os_t = torch.zeros(total, dtype=torch.float32).index_copy(0, rows, os_t)
             spread = torch.zeros(total, dtype=torch.float32).index_copy(0, rows, spread)
         target = smooth_step(tau - spread, self.gamma)
@@ -214,20 +318,11 @@ class PreferenceTarget:
             tau=tau,
         )
 
-    def _rows(
-        self, x: torch.Tensor, a: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, float]:
-        """os ``[N]``, x ``[N]`` and tau of data rows ``x [N, n, L]`` with alive
-        ``a`` (the running median, if any, takes every row's x)."""
-        na = a.sum(1, keepdim=True).clamp(min=1.0)  # [N, 1]
-        wa = a.unsqueeze(-1)
-        mean_a = (x * wa).sum(1) / na  # [N, L]
-        # One temporary, squared and masked in place (the same numbers as the
-        # out-of-place expression, bit for bit).
-        dev = x - mean_a.unsqueeze(1)
-        var = dev.square_().mul_(wa).sum(1) / na
-        spread_l = var.clamp(min=0.0).sqrt()  # [N, L]; 0 where no agent alive
-        os_t = spread_l.mean(-1)
+    def _relative_spread(
+        self, spread_l_parts: list[torch.Tensor]
+    ) -> tuple[torch.Tensor, float]:
+        """x ``[N]`` of the data rows from their per-feature spreads (chunks of
+        ``[c, L]``), and tau (the running median, if any, takes every row's x)."""
         sigma = self.sigma()
         if sigma is None:
             raise RuntimeError(
@@ -236,16 +331,18 @@ class PreferenceTarget:
             )
         informative = sigma > INFORMATIVE_EPS
         if bool(informative.any()):
-            rel = spread_l[:, informative] / sigma[informative].to(torch.float32)
-            spread = rel.mean(-1)
+            sigma_inf = sigma[informative].to(torch.float32)
+            spread = _cat(
+                [(sl[:, informative] / sigma_inf).mean(-1) for sl in spread_l_parts]
+            )
         else:  # Every feature constant so far: the agents observe the same.
-            spread = torch.zeros_like(os_t)
+            spread = torch.zeros(sum(sl.shape[0] for sl in spread_l_parts))
         if self._median is not None:
             self._median.push(spread.detach().cpu().numpy())
             tau = self._median.value()
         else:
             tau = float(self.tau)
-        return os_t, spread, tau
+        return spread, tau
 
     # -- state ------------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:

@@ -104,6 +104,48 @@ def test_a_non_contiguous_slice_gives_what_its_copy_gives():
     assert out_a.target.shape == (4, 7)
 
 
+@pytest.mark.parametrize("tau", [0.25, "median"])
+def test_chunked_passes_give_what_one_pass_gives(monkeypatch, tau):
+    """A 10-agent SMAX batch is computed a few MB at a time: chunks of 3 rows give
+    the same os, x and T, bit for bit, and the same statistics to float64
+    rounding, over batches that merge into running statistics (padding, dead
+    agents, a non-contiguous slice)."""
+    from rsp_rllib.algorithms import rsp_core
+
+    rng = np.random.default_rng(11)
+    full = torch.as_tensor(
+        rng.normal(2.0, 3.0, size=(6, 10, 4, 7)), dtype=torch.float32
+    )
+    view = full[:, :9]  # As QMIX-RSP hands it: a time slice of the batch.
+    alive = torch.as_tensor(rng.random((6, 9, 4)) > 0.3)
+    valid = torch.ones(6, 9, dtype=torch.bool)
+    valid[2, 5:] = valid[4, 1:] = False
+    rows = 4 * 7 * 4  # Bytes of one row's observations.
+    outs = {}
+    for chunk_bytes in (3 * rows, 1 << 30):
+        monkeypatch.setattr(rsp_core, "CHUNK_BYTES", chunk_bytes)
+        core = PreferenceTarget(tau, 0.5)
+        first = core.compute(view, alive, valid)
+        second = core.compute(view * 0.5 + 1.0, alive, None)  # No padding.
+        outs[chunk_bytes] = (core, first, second)
+    (a, *outs_a), (b, *outs_b) = outs.values()
+    for out_a, out_b in zip(outs_a, outs_b, strict=True):
+        for field in ("os", "spread", "target"):
+            assert torch.equal(getattr(out_a, field), getattr(out_b, field)), field
+        assert out_a.tau == out_b.tau
+    np.testing.assert_allclose(a._mean, b._mean, rtol=1e-12)
+    np.testing.assert_allclose(a.sigma(), b.sigma(), rtol=1e-12)
+    # And numpy's two-pass statistics of exactly the alive valid rows of both.
+    x = np.concatenate(
+        [
+            view.numpy()[(alive & valid[..., None]).numpy()],
+            (view * 0.5 + 1.0).numpy()[alive.numpy()],
+        ]
+    ).astype(np.float64)
+    np.testing.assert_allclose(a.sigma().numpy(), x.std(0), rtol=1e-12)
+    assert a._count == x.shape[0]
+
+
 def test_padding_and_dead_agents_stay_out_of_the_statistics():
     rng = np.random.default_rng(4)
     obs = rng.normal(size=(2, 6, 3, 4))
