@@ -291,8 +291,11 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
         return self._joint_forward(self._target_net, batch, reuse=True)
 
 
-#: Length groups of a train batch's episodes (see :class:`_JointInputs`).
-LENGTH_BUCKETS = 4
+#: Length groups of a train batch's episodes (see :class:`_JointInputs`). More
+#: groups skip more padding but make smaller GRU calls; 8 was the fastest of 4, 6,
+#: 8, 12 and 16 on QMIX(-RSP)'s smacv2_10_units and 5_units updates
+#: (results/testbeds/fast_path.md).
+LENGTH_BUCKETS = 8
 
 
 def _action_one_hot(actions: torch.Tensor, n_actions: int) -> torch.Tensor:
