@@ -292,9 +292,9 @@ class RecurrentQModule(TorchRLModule, TargetNetworkAPI, InferenceOnlyAPI):
 
 
 #: Length groups of a train batch's episodes (see :class:`_JointInputs`). More
-#: groups skip more padding but make smaller GRU calls; 8 was the fastest of 4, 6,
-#: 8, 12 and 16 on QMIX(-RSP)'s smacv2_10_units and 5_units updates
-#: (results/testbeds/fast_path.md).
+#: groups skip more padding but make smaller GRU calls; of 4 to 16, 8 did best over
+#: QMIX(-RSP)'s smacv2_10_units and 5_units updates together (12 was a little
+#: faster on 10 units only; results/testbeds/fast_path.md).
 LENGTH_BUCKETS = 8
 
 
