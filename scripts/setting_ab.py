@@ -67,17 +67,19 @@ def table(args: argparse.Namespace, env_steps: int, seconds: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def measure(args: argparse.Namespace) -> tuple[int, dict]:
+def measure(
+    args: argparse.Namespace, module_name: str, attr: str, values: list
+) -> tuple[int, dict]:
+    """Seconds per update of each value (``args.values``' texts as keys) and the
+    batch's env steps."""
     import ray
     import torch
 
     from rsp_rllib.experiments import learner_check as lc
 
-    module_name, attr = parse_setting(args.setting)
     module = importlib.import_module(module_name)
     if not hasattr(module, attr):
         raise SystemExit(f"--setting {args.setting!r}: {module_name} has no {attr}")
-    values = [ast.literal_eval(v) for v in args.values]
     before = getattr(module, attr)
     torch.set_num_threads(1)
     ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
@@ -109,16 +111,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--note", default="", help="a line on the conditions (load)")
     args = p.parse_args(argv)
     try:
-        parse_setting(args.setting)
-        [ast.literal_eval(v) for v in args.values]
+        module_name, attr = parse_setting(args.setting)
+    except ValueError as err:
+        p.error(str(err))
+    try:
+        values = [ast.literal_eval(v) for v in args.values]
     except (ValueError, SyntaxError) as err:
-        p.error(str(err) if isinstance(err, ValueError) else f"--values: {err}")
+        p.error(f"--values {args.values}: not Python literals ({err})")
     if len(args.values) < 2:
         p.error("--values: give at least two values to compare")
     if args.rounds < 1:
         p.error(f"--rounds must be >= 1, got {args.rounds}")
     sys.path.insert(0, str(ROOT))
-    steps, seconds = measure(args)
+    steps, seconds = measure(args, module_name, attr, values)
     text = table(args, steps, seconds)
     if args.out:
         from rsp_rllib.experiments.files import atomic_write_bytes

@@ -45,6 +45,7 @@ def test_table_gives_medians_and_ratios_to_the_first_value(ab):
         (["--setting", "no_colon", "--values", "1", "2"], "expected MODULE:ATTR"),
         (["--setting", "m:not-an-attr", "--values", "1", "2"], "expected MODULE:ATTR"),
         (["--setting", "m:X", "--values", "1", "(2"], "--values"),
+        (["--setting", "m:X", "--values", "1", "abc"], "not Python literals"),
         (["--setting", "m:X", "--values", "1"], "at least two values"),
         (["--setting", "m:X", "--values", "1", "2", "--rounds", "0"], "--rounds"),
     ],
