@@ -610,6 +610,88 @@ def test_train_pass_skips_the_padding_but_not_a_valid_step(ray_start, variant):
         algo.stop()
 
 
+@pytest.mark.parametrize("variant", ["qmix", "qmix-rsp"])
+def test_mixers_skip_the_padding_with_the_same_loss_and_gradients(
+    ray_start, variant, monkeypatch
+):
+    """Episodes of mixed lengths: the mixers on the rows that count give the loss,
+    the targets and the gradients of the mixers over every padded row."""
+    from rsp_rllib.algorithms.qmix.torch import qmix_torch_learner as qtl
+
+    config = (
+        get_algorithm(variant)
+        .build(None)
+        .task(MASKED, {"episode_len": 12, "terminate_prob": 0.15})
+    )
+    algo = _filled_algo(small(config), episodes=40)
+    try:
+        learner = algo.learner_group._learner
+        batch = _tensor_batch(learner, algo, episodes=40)
+        mask = batch[Columns.LOSS_MASK]
+        assert not bool(mask.all())  # Padding exists.
+        params = [p for m in learner.module.values() for p in m.parameters()]
+
+        def loss_targets_grads():
+            for p in params:
+                p.grad = None
+            fwd = learner.module[C.SHARED_MODULE_ID].unwrapped().forward_train(batch)
+            loss = learner.compute_loss_for_module(
+                module_id=C.SHARED_MODULE_ID,
+                config=algo.config,
+                batch=batch,
+                fwd_out=fwd,
+            )
+            targets = learner.compute_targets(
+                batch=batch, q_online=fwd[C.Q_VALUES], config=algo.config
+            )
+            loss.backward()
+            grads = [torch.zeros_like(p) if p.grad is None else p.grad for p in params]
+            return loss.detach(), targets, [g.clone() for g in grads]
+
+        monkeypatch.setattr(qtl, "MIXER_SKIPS_PADDING", False)
+        loss_all, targets_all, grads_all = loss_targets_grads()
+        monkeypatch.setattr(qtl, "MIXER_SKIPS_PADDING", True)
+        loss_rows, targets_rows, grads_rows = loss_targets_grads()
+        torch.testing.assert_close(loss_rows, loss_all, rtol=1e-5, atol=1e-6)
+        valid = mask > 0
+        torch.testing.assert_close(
+            targets_rows[valid], targets_all[valid], rtol=1e-5, atol=1e-6
+        )
+        assert any(bool(g.abs().sum() > 0) for g in grads_all)
+        for a, b_ in zip(grads_rows, grads_all, strict=True):
+            torch.testing.assert_close(a, b_, rtol=1e-4, atol=1e-6)
+    finally:
+        algo.stop()
+
+
+def test_mix_rows_mixes_the_given_rows_only():
+    """mix_rows: the full pass's Q_tot on the rows given, 0 and no gradient
+    elsewhere; every row (or no state) is one plain pass."""
+    from rsp_rllib.algorithms.qmix.torch.qmix_torch_learner import mix_rows
+    from rsp_rllib.nn.mixers import QMixer
+
+    torch.manual_seed(0)
+    mixer = QMixer(3, 5)
+    calls = []
+
+    def mix(batch):
+        calls.append(batch[C.AGENT_QS].shape)
+        return {C.Q_TOT: mixer(batch[C.AGENT_QS], batch[C.STATE_KEY])}
+
+    qs = torch.randn(4, 7, 3, requires_grad=True)
+    state = torch.randn(4, 8, 5)[:, :7]  # A strided slice, as the learner passes.
+    rows = torch.arange(7)[None, :] < torch.tensor([7, 3, 1, 5])[:, None]
+    out = mix_rows(mix, qs, state, rows)
+    assert calls[-1] == (int(rows.sum()), 3)
+    full = mixer(qs, state)
+    torch.testing.assert_close(out[rows], full[rows])
+    assert bool((out[~rows] == 0).all())
+    out.sum().backward()
+    assert bool((qs.grad[~rows] == 0).all()) and bool(qs.grad[rows].abs().sum() > 0)
+    mix_rows(mix, qs, state, torch.ones_like(rows))
+    assert calls[-1] == (4, 7, 3)
+
+
 def test_td_loss_is_half_the_masked_mean_squared_error(ray_start):
     """pymarl2's nq_learner: loss = sum(0.5 * td^2 * mask) / sum(mask)."""
     algo = _filled_algo(small(QMIXConfig().task(MASKED)))

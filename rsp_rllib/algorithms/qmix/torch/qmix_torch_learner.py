@@ -30,6 +30,40 @@ from rsp_rllib.algorithms.rsp_core import preference_loss
 from rsp_rllib.algorithms.rsp_options import RSPOptions
 from rsp_rllib.nn.action_selection import masked_argmax
 
+#: Whether the mixers run on the rows that count only when a batch has padding
+#: (:func:`mix_rows`). False: every padded row, as before; kept so that
+#: ``scripts/setting_ab.py`` can measure the saving.
+MIXER_SKIPS_PADDING = True
+
+
+def mix_rows(
+    mix: Any,
+    agent_qs: torch.Tensor,
+    state: torch.Tensor | None,
+    rows: torch.Tensor,
+) -> torch.Tensor:
+    """Q_tot ``[B, T']`` of a mixer on the steps where ``rows`` is True, 0 elsewhere.
+
+    SMAX's batches are mostly padding (episodes end long before the step limit
+    their batch is padded to), and QMIX's hypernetworks cost the same on a
+    padded row as on a real one. With some rows False (and the mixer reading the
+    state), those rows are gathered, mixed, and put back into zeros: the same
+    values on the rows that count (up to the rounding of matrix products over
+    fewer rows), and gradients through them only. Without padding, one pass over
+    every row.
+
+    Args:
+        mix: A ``MixerModule``'s ``forward_train`` or ``forward_target``.
+        agent_qs: ``[B, T', n]`` per-agent values.
+        state: ``[B, T', S]`` (may be a strided slice) or None.
+        rows: ``[B, T']`` bool, the steps whose Q_tot is used.
+    """
+    if state is None or not MIXER_SKIPS_PADDING or bool(rows.all()):
+        return mix({C.AGENT_QS: agent_qs, C.STATE_KEY: state})[C.Q_TOT]
+    b_idx, t_idx = rows.nonzero(as_tuple=True)
+    q_tot = mix({C.AGENT_QS: agent_qs[b_idx, t_idx], C.STATE_KEY: state[b_idx, t_idx]})
+    return agent_qs.new_zeros(rows.shape).index_put((b_idx, t_idx), q_tot[C.Q_TOT])
+
 
 def td_lambda_targets(
     rewards: torch.Tensor,
@@ -140,12 +174,12 @@ class QMIXTorchLearner(QMIXLearner, TorchLearner):
 
         chosen = q[:, :t].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # [B, T, n]
         targets = self.compute_targets(batch=batch, q_online=q, config=config)
-        q_tot = mixer.forward_train(
-            {
-                C.AGENT_QS: chosen,
-                C.STATE_KEY: None if state is None else state[:, :t],
-            }
-        )[C.Q_TOT]  # [B, T]
+        q_tot = mix_rows(
+            mixer.forward_train,
+            chosen,
+            None if state is None or not mixer.mixer.requires_state else state[:, :t],
+            mask > 0,
+        )  # [B, T]
         td = (q_tot - targets) * mask
         n_valid = mask.sum().clamp(min=1.0)
         # pymarl2's nq_learner: 0.5 * squared TD error, masked mean.
@@ -188,13 +222,24 @@ class QMIXTorchLearner(QMIXLearner, TorchLearner):
         select_from = q_online.detach() if config.double_q else target_q
         best = masked_argmax(select_from, avail)  # [B, T+1, n]
         target_max = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
-        target_tot = mixer.forward_target(
-            {C.AGENT_QS: target_max, C.STATE_KEY: batch.get(C.STATE_KEY)}
-        )[C.Q_TOT]  # [B, T+1]
+        filled = batch[Columns.LOSS_MASK].to(rewards.dtype)  # [B, T]
+        # td_lambda_targets reads Q_tot at steps 1 .. len(episode) only; without
+        # padding, every step (one pass, as before).
+        used = torch.ones_like(target_max[..., 0], dtype=torch.bool)  # [B, T+1]
+        if not bool((filled > 0).all()):
+            used[:, 0] = False
+            used[:, 1:] = filled > 0
+        state = batch.get(C.STATE_KEY)
+        target_tot = mix_rows(
+            mixer.forward_target,
+            target_max,
+            state if mixer.mixer.requires_state else None,
+            used,
+        )  # [B, T+1]
         return td_lambda_targets(
             rewards,
             batch[Columns.TERMINATEDS].to(rewards.dtype),
-            batch[Columns.LOSS_MASK].to(rewards.dtype),
+            filled,
             target_tot,
             config.gamma,
             config.td_lambda,
