@@ -90,9 +90,17 @@ def comparison(
         for col in METRICS:
             (ma, sa), (mb, sb) = _pm(ga[col]), _pm(gb[col])
             row |= {f"{col}_a": ma, f"{col}_a_std": sa, f"{col}_b": mb}
-            row |= {f"{col}_b_std": sb, f"{col}_overlap": abs(ma - mb) <= sa + sb}
+            # A task without the metric (no win flag): no verdict.
+            overlap = (
+                None if math.isnan(ma) or math.isnan(mb) else abs(ma - mb) <= sa + sb
+            )
+            row |= {f"{col}_b_std": sb, f"{col}_overlap": overlap}
         out.append(row)
     return pd.DataFrame(out)
+
+
+def _cell(mean: float, std: float) -> str:
+    return "-" if math.isnan(mean) else f"{mean:.2f} +- {std:.2f}"
 
 
 def markdown(table: pd.DataFrame, labels: tuple[str, str], title: str) -> str:
@@ -115,12 +123,13 @@ def markdown(table: pd.DataFrame, labels: tuple[str, str], title: str) -> str:
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in g.itertuples():
             cells = [f"{r.env_steps:,.0f}", f"{r.seeds_a} / {r.seeds_b}"]
+            d = r._asdict()
             for col in METRICS:
-                d = r._asdict()
+                overlap = d[col + "_overlap"]
                 cells += [
-                    f"{d[col + '_a']:.2f} +- {d[col + '_a_std']:.2f}",
-                    f"{d[col + '_b']:.2f} +- {d[col + '_b_std']:.2f}",
-                    "yes" if d[col + "_overlap"] else "**no**",
+                    _cell(d[col + "_a"], d[col + "_a_std"]),
+                    _cell(d[col + "_b"], d[col + "_b_std"]),
+                    "-" if overlap is None else "yes" if overlap else "**no**",
                 ]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
@@ -144,15 +153,17 @@ def plot(
     from rsp_rllib.experiments.report.style import paper_rc, save_figure
 
     pairs = sorted(set(map(tuple, points[0][KEYS].drop_duplicates().to_numpy())))
+    # A metric no run logged (no win flag on any task) gets no column.
+    metrics = {c: n for c, n in METRICS.items() if points[0][c].notna().any()}
     with plt.rc_context(paper_rc()):
         fig, axes = plt.subplots(
             len(pairs),
-            len(METRICS),
-            figsize=(3.3 * len(METRICS), 2.4 * len(pairs)),
+            len(metrics),
+            figsize=(3.3 * len(metrics), 2.4 * len(pairs)),
             squeeze=False,
         )
         for i, (task, run) in enumerate(pairs):
-            for j, (col, name) in enumerate(METRICS.items()):
+            for j, (col, name) in enumerate(metrics.items()):
                 ax = axes[i][j]
                 for pts, label in zip(points, labels, strict=True):
                     g = pts[(pts["task"] == task) & (pts["run"] == run)]

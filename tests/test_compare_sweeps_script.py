@@ -75,6 +75,16 @@ def test_table_gives_means_stds_and_overlap(cs):
     ) in text
 
 
+def test_a_task_without_wins_gets_no_verdict_on_them(cs):
+    a = pd.DataFrame(_rows("qmix", 0, [1.0], [math.nan], task="mpe/simple_spread"))
+    t = cs.comparison(a, a, ("A", "B"))
+    assert t["eval_win_rate_overlap"].tolist() == [None]
+    assert t["eval_episode_return_mean_overlap"].tolist() == [True]
+    assert "| 1,000 | 1 / 1 | - | - | - | 1.00 +- 0.00 | 1.00 +- 0.00 | yes |" in (
+        cs.markdown(t, ("A", "B"), "title")
+    )
+
+
 def test_other_runs_in_one_setting_are_named(cs):
     a = pd.DataFrame(_rows("qmix", 0, [1.0], [0.0]))
     b = pd.DataFrame(_rows("mappo", 0, [1.0], [0.0]))
@@ -93,3 +103,12 @@ def test_missing_results_exit_2_with_the_path(cs, tmp_path, capsys):
     )
     assert code == 2
     assert str(missing) in capsys.readouterr().err
+
+
+def test_plot_leaves_out_a_metric_no_run_logged(cs, tmp_path):
+    pts = cs.eval_points(
+        pd.DataFrame(_rows("qmix", 0, [1.0, 2.0], [math.nan] * 2, task="mpe/x"))
+    )
+    files = cs.plot((pts, pts), ("A", "B"), "title", tmp_path / "c.png")
+    assert [Path(f).name for f in files] == ["c.png", "c.pdf"]
+    assert all(Path(f).stat().st_size > 0 for f in files)
