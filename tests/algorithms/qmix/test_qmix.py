@@ -575,16 +575,22 @@ def test_last_action_input_matches_pymarl2_stepwise(ray_start, variant):
         algo.stop()
 
 
-@pytest.mark.parametrize("variant", ["qmix", "qmix-rsp"])
-def test_train_pass_skips_the_padding_but_not_a_valid_step(ray_start, variant):
-    """Episodes of mixed lengths: the length-bucketed train pass gives the padded
-    pass's Q-values (and gate) at every valid step."""
+def _mixed_length_algo(variant: str):
+    """A small ``variant`` on MASKED with episodes of mixed lengths (so its batches
+    have padding), its replay filled with 40 episodes."""
     config = (
         get_algorithm(variant)
         .build(None)
         .task(MASKED, {"episode_len": 12, "terminate_prob": 0.15})
     )
-    algo = _filled_algo(small(config), episodes=40)
+    return _filled_algo(small(config), episodes=40)
+
+
+@pytest.mark.parametrize("variant", ["qmix", "qmix-rsp"])
+def test_train_pass_skips_the_padding_but_not_a_valid_step(ray_start, variant):
+    """Episodes of mixed lengths: the length-bucketed train pass gives the padded
+    pass's Q-values (and gate) at every valid step."""
+    algo = _mixed_length_algo(variant)
     try:
         learner = algo.learner_group._learner
         module = learner.module[C.SHARED_MODULE_ID].unwrapped()
@@ -618,12 +624,7 @@ def test_mixers_skip_the_padding_with_the_same_loss_and_gradients(
     the targets and the gradients of the mixers over every padded row."""
     from rsp_rllib.algorithms.qmix.torch import qmix_torch_learner as qtl
 
-    config = (
-        get_algorithm(variant)
-        .build(None)
-        .task(MASKED, {"episode_len": 12, "terminate_prob": 0.15})
-    )
-    algo = _filled_algo(small(config), episodes=40)
+    algo = _mixed_length_algo(variant)
     try:
         learner = algo.learner_group._learner
         batch = _tensor_batch(learner, algo, episodes=40)
